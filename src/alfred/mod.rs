@@ -1,0 +1,5 @@
+//! ALFRED's data: `traj_data.json` types, the episode source, task names.
+
+pub mod source;
+pub mod task;
+pub mod traj;

@@ -1,0 +1,584 @@
+//! `traj_data.json`: the serde view of the fields the stages read, and
+//! validation into a typed [`Episode`] (SPEC section 1).
+//!
+//! Fields no stage reads (`images`, the RLE `mask`s, `api_action`) are not
+//! declared, so serde_json skips them without building values while still
+//! checking that they are well-formed JSON.
+
+use serde::Deserialize;
+
+use crate::geometry::{Action, Pose, HORIZON_MAX, HORIZON_MIN};
+
+#[derive(Deserialize)]
+struct RawTraj {
+    task_id: String,
+    #[serde(default)]
+    task_type: Option<String>,
+    scene: RawScene,
+    #[serde(default)]
+    plan: Option<RawPlan>,
+    turk_annotations: RawAnnotations,
+}
+
+#[derive(Deserialize)]
+struct RawScene {
+    floor_plan: String,
+    init_action: RawInit,
+}
+
+#[derive(Deserialize)]
+struct RawInit {
+    x: f64,
+    y: f64,
+    z: f64,
+    rotation: f64,
+    horizon: f64,
+}
+
+#[derive(Deserialize)]
+struct RawPlan {
+    high_pddl: Vec<RawHigh>,
+    low_actions: Vec<RawLow>,
+}
+
+#[derive(Deserialize)]
+struct RawHigh {
+    discrete_action: RawHighDiscrete,
+    planner_action: RawPlanner,
+}
+
+#[derive(Deserialize)]
+struct RawHighDiscrete {
+    action: String,
+}
+
+#[derive(Deserialize)]
+struct RawPlanner {
+    action: String,
+    #[serde(default)]
+    location: Option<String>,
+}
+
+#[derive(Deserialize)]
+struct RawLow {
+    high_idx: i64,
+    discrete_action: RawLowDiscrete,
+}
+
+#[derive(Deserialize)]
+struct RawLowDiscrete {
+    action: String,
+}
+
+#[derive(Deserialize)]
+struct RawAnnotations {
+    anns: Vec<RawAnnotation>,
+}
+
+#[derive(Deserialize)]
+struct RawAnnotation {
+    high_descs: Vec<String>,
+    task_desc: String,
+}
+
+/// Why an episode was rejected (invalid input) or skipped (expected).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Reason {
+    /// The file could not be read.
+    Unreadable,
+    /// The file is not valid UTF-8.
+    InvalidUtf8,
+    /// The file is not valid JSON (syntax, truncation, nesting too deep).
+    InvalidJson,
+    /// A needed field is missing or of the wrong type.
+    BadField,
+    /// A `discrete_action.action` is not one of ALFRED's low-level actions.
+    UnknownAction,
+    /// A low action's `high_idx` names no subgoal.
+    HighIdxOutOfRange,
+    /// A coordinate is non-finite or beyond 100 m.
+    BadCoordinate,
+    /// A rotation is not 0, 90, 180 or 270.
+    BadRotation,
+    /// A horizon is not a multiple of 15 in [-30, 60].
+    BadHorizon,
+    /// The `task_id` is not `[A-Za-z0-9_-]+`.
+    BadTaskId,
+    /// An earlier episode (in path order) has the same `task_id`.
+    DuplicateTaskId,
+    /// Expected skip: no expert plan (test splits).
+    NoPlan,
+    /// Expected skip: outside the `--task` filter.
+    TaskFilter,
+}
+
+impl Reason {
+    /// The name used on stderr, in the manifest and in `status` columns.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Reason::Unreadable => "unreadable",
+            Reason::InvalidUtf8 => "invalid_utf8",
+            Reason::InvalidJson => "invalid_json",
+            Reason::BadField => "bad_field",
+            Reason::UnknownAction => "unknown_action",
+            Reason::HighIdxOutOfRange => "high_idx_out_of_range",
+            Reason::BadCoordinate => "bad_coordinate",
+            Reason::BadRotation => "bad_rotation",
+            Reason::BadHorizon => "bad_horizon",
+            Reason::BadTaskId => "bad_task_id",
+            Reason::DuplicateTaskId => "duplicate_task_id",
+            Reason::NoPlan => "no_plan",
+            Reason::TaskFilter => "task_filter",
+        }
+    }
+
+    /// Expected skips do not change the exit code.
+    pub fn is_expected(self) -> bool {
+        matches!(self, Reason::NoPlan | Reason::TaskFilter)
+    }
+}
+
+/// A rejected episode: the reason and a human-readable detail.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rejection {
+    /// The category.
+    pub reason: Reason,
+    /// What exactly is wrong, for a person.
+    pub detail: String,
+}
+
+impl Rejection {
+    fn new(reason: Reason, detail: impl Into<String>) -> Self {
+        Rejection { reason, detail: detail.into() }
+    }
+}
+
+/// A planner goal `loc|gx|gz|dir|horizon`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GridGoal {
+    /// Grid x.
+    pub gx: i32,
+    /// Grid z.
+    pub gz: i32,
+    /// rotation / 90.
+    pub dir: i32,
+    /// Camera horizon in degrees.
+    pub horizon: i32,
+}
+
+impl GridGoal {
+    /// Parses `loc|gx|gz|dir|horizon`.
+    pub fn parse(s: &str) -> Option<GridGoal> {
+        let mut it = s.split('|');
+        if it.next()? != "loc" {
+            return None;
+        }
+        let mut num = || it.next()?.trim().parse::<i32>().ok();
+        let goal = GridGoal { gx: num()?, gz: num()?, dir: num()?, horizon: num()? };
+        if !(0..4).contains(&goal.dir) {
+            return None;
+        }
+        Some(goal)
+    }
+
+    /// True when a pose stands exactly on this goal.
+    pub fn matches(&self, p: &Pose) -> bool {
+        p.gx == self.gx && p.gz == self.gz && p.dir() == self.dir && p.horizon == self.horizon
+    }
+}
+
+/// One subgoal of `plan.high_pddl` (the trailing `End` excluded).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Subgoal {
+    /// `planner_action.action`, e.g. `GotoLocation`.
+    pub planner_action: String,
+    /// `discrete_action.action`, e.g. `GotoLocation` or `NoOp`.
+    pub discrete_action: String,
+    /// The planner's target pose, present for `GotoLocation`.
+    pub location: Option<GridGoal>,
+}
+
+impl Subgoal {
+    /// Navigation subgoals are `GotoLocation`.
+    pub fn is_nav(&self) -> bool {
+        self.planner_action == "GotoLocation"
+    }
+}
+
+/// One expert low-level action.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LowAction {
+    /// The discrete action.
+    pub action: Action,
+    /// Index of its subgoal.
+    pub high_idx: usize,
+}
+
+/// One Turk annotation (`repeat_idx` is its index).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Annotation {
+    /// Per-subgoal instructions.
+    pub high_descs: Vec<String>,
+    /// The goal statement.
+    pub task_desc: String,
+}
+
+/// The validated content of a `traj_data.json` with an expert plan.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Episode {
+    /// ALFRED's `task_id` (validated `[A-Za-z0-9_-]+`).
+    pub task_id: String,
+    /// ALFRED's task type.
+    pub task_type: String,
+    /// `scene.floor_plan`, e.g. `FloorPlan8`.
+    pub floor_plan: String,
+    /// `scene.init_action` on the grid.
+    pub init: Pose,
+    /// `scene.init_action.y`, the agent's height.
+    pub init_y: f64,
+    /// Subgoals without the trailing `End`.
+    pub subgoals: Vec<Subgoal>,
+    /// Whether `high_pddl` ended with `End` (about 1 in 6 does not).
+    pub has_end: bool,
+    /// The expert's low-level actions.
+    pub low: Vec<LowAction>,
+    /// The Turk annotations.
+    pub annotations: Vec<Annotation>,
+}
+
+/// What a `traj_data.json` holds, once parsed.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Parsed {
+    /// A full episode with an expert plan.
+    Episode(Episode),
+    /// A test-split episode without a plan (an expected skip).
+    NoPlan {
+        /// The `task_id`.
+        task_id: String,
+        /// `scene.floor_plan`.
+        floor_plan: String,
+        /// Number of annotations.
+        n_annotations: usize,
+    },
+}
+
+impl Parsed {
+    /// The episode's task id.
+    pub fn task_id(&self) -> &str {
+        match self {
+            Parsed::Episode(e) => &e.task_id,
+            Parsed::NoPlan { task_id, .. } => task_id,
+        }
+    }
+}
+
+/// True for ALFRED task ids: `[A-Za-z0-9_-]+`.
+pub fn valid_task_id(id: &str) -> bool {
+    !id.is_empty()
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+}
+
+/// Largest accepted |x| or |z| in metres.
+pub const MAX_COORD: f64 = 100.0;
+
+fn check_coord(name: &str, v: f64) -> Result<(), Rejection> {
+    if !v.is_finite() || v.abs() > MAX_COORD {
+        return Err(Rejection::new(
+            Reason::BadCoordinate,
+            format!("{name} = {v} is not a finite coordinate within 100 m"),
+        ));
+    }
+    Ok(())
+}
+
+/// Checks a rotation in degrees (exactly 0, 90, 180 or 270).
+pub fn check_rotation(name: &str, r: f64) -> Result<i32, Rejection> {
+    if [0.0, 90.0, 180.0, 270.0].contains(&r) {
+        Ok(r as i32)
+    } else {
+        Err(Rejection::new(
+            Reason::BadRotation,
+            format!("{name} = {r} is not one of 0, 90, 180, 270"),
+        ))
+    }
+}
+
+/// Checks a horizon in degrees (a multiple of 15 in [-30, 60]).
+pub fn check_horizon(name: &str, h: f64) -> Result<i32, Rejection> {
+    let ok = h.is_finite()
+        && h.fract() == 0.0
+        && (h as i64) % 15 == 0
+        && h >= HORIZON_MIN as f64
+        && h <= HORIZON_MAX as f64;
+    if ok {
+        Ok(h as i32)
+    } else {
+        Err(Rejection::new(
+            Reason::BadHorizon,
+            format!("{name} = {h} is not a multiple of 15 in [-30, 60]"),
+        ))
+    }
+}
+
+/// serde_json stops at the first problem, so a field of the wrong type can
+/// hide broken syntax further on: on a data error the whole text is parsed
+/// again as a plain JSON value (with serde_json's nesting limit) to tell
+/// "not JSON" from "JSON with a bad field".
+fn json_rejection(e: serde_json::Error, text: &str) -> Rejection {
+    use serde_json::error::Category;
+    match e.classify() {
+        Category::Data => match serde_json::from_str::<serde_json::Value>(text) {
+            Err(syntax) => Rejection::new(Reason::InvalidJson, syntax.to_string()),
+            Ok(_) => Rejection::new(Reason::BadField, e.to_string()),
+        },
+        Category::Io | Category::Syntax | Category::Eof => {
+            Rejection::new(Reason::InvalidJson, e.to_string())
+        }
+    }
+}
+
+/// serde_json's nesting limit, which ignored fields do not go through.
+pub const MAX_DEPTH: usize = 128;
+
+/// The deepest nesting of arrays and objects in a JSON text (strings
+/// skipped). Ignored fields are skipped without serde_json's recursion
+/// limit, so the limit is checked here, in one pass over the bytes.
+pub fn max_depth(bytes: &[u8]) -> usize {
+    let mut depth = 0usize;
+    let mut max = 0usize;
+    let mut i = 0;
+    let n = bytes.len();
+    while i < n {
+        match bytes[i] {
+            b'[' | b'{' => {
+                depth += 1;
+                max = max.max(depth);
+            }
+            b']' | b'}' => depth = depth.saturating_sub(1),
+            b'"' => {
+                i += 1;
+                while i < n {
+                    match bytes[i] {
+                        b'\\' => i += 1,
+                        b'"' => break,
+                        _ => {}
+                    }
+                    i += 1;
+                }
+            }
+            _ => {}
+        }
+        i += 1;
+    }
+    max
+}
+
+/// Parses and validates the bytes of one `traj_data.json`.
+pub fn parse(bytes: &[u8]) -> Result<Parsed, Rejection> {
+    let text = std::str::from_utf8(bytes).map_err(|e| {
+        Rejection::new(
+            Reason::InvalidUtf8,
+            format!("invalid UTF-8 at byte {}", e.valid_up_to()),
+        )
+    })?;
+    let raw: RawTraj = serde_json::from_str(text).map_err(|e| json_rejection(e, text))?;
+    let depth = max_depth(bytes);
+    if depth > MAX_DEPTH {
+        return Err(Rejection::new(
+            Reason::InvalidJson,
+            format!("nesting depth {depth} exceeds the parser's limit of {MAX_DEPTH}"),
+        ));
+    }
+    if !valid_task_id(&raw.task_id) {
+        return Err(Rejection::new(
+            Reason::BadTaskId,
+            format!("task_id {:?} is not [A-Za-z0-9_-]+", raw.task_id),
+        ));
+    }
+    let ia = &raw.scene.init_action;
+    check_coord("scene.init_action.x", ia.x)?;
+    check_coord("scene.init_action.z", ia.z)?;
+    if !ia.y.is_finite() {
+        return Err(Rejection::new(
+            Reason::BadCoordinate,
+            format!("scene.init_action.y = {} is not finite", ia.y),
+        ));
+    }
+    let rotation = check_rotation("scene.init_action.rotation", ia.rotation)?;
+    let horizon = check_horizon("scene.init_action.horizon", ia.horizon)?;
+    let init = Pose {
+        gx: crate::geometry::to_grid(ia.x),
+        gz: crate::geometry::to_grid(ia.z),
+        rotation,
+        horizon,
+    };
+    let Some(plan) = raw.plan else {
+        return Ok(Parsed::NoPlan {
+            task_id: raw.task_id,
+            floor_plan: raw.scene.floor_plan,
+            n_annotations: raw.turk_annotations.anns.len(),
+        });
+    };
+    let task_type = raw
+        .task_type
+        .ok_or_else(|| Rejection::new(Reason::BadField, "missing field `task_type`"))?;
+
+    let mut high = plan.high_pddl;
+    let has_end = high
+        .last()
+        .is_some_and(|h| h.planner_action.action == "End");
+    if has_end {
+        high.pop();
+    }
+    let mut subgoals = Vec::with_capacity(high.len());
+    for (k, h) in high.into_iter().enumerate() {
+        let location = match &h.planner_action.location {
+            Some(s) => Some(GridGoal::parse(s).ok_or_else(|| {
+                Rejection::new(
+                    Reason::BadField,
+                    format!("plan.high_pddl[{k}].planner_action.location {s:?} is not loc|gx|gz|dir|horizon"),
+                )
+            })?),
+            None => None,
+        };
+        let sub = Subgoal {
+            planner_action: h.planner_action.action,
+            discrete_action: h.discrete_action.action,
+            location,
+        };
+        if sub.is_nav() && sub.location.is_none() {
+            return Err(Rejection::new(
+                Reason::BadField,
+                format!("plan.high_pddl[{k}]: GotoLocation without planner_action.location"),
+            ));
+        }
+        subgoals.push(sub);
+    }
+    let mut low = Vec::with_capacity(plan.low_actions.len());
+    for (t, a) in plan.low_actions.into_iter().enumerate() {
+        let action = Action::from_name(&a.discrete_action.action).ok_or_else(|| {
+            Rejection::new(
+                Reason::UnknownAction,
+                format!(
+                    "plan.low_actions[{t}]: unknown action {:?}",
+                    a.discrete_action.action
+                ),
+            )
+        })?;
+        if a.high_idx < 0 || a.high_idx as usize >= subgoals.len() {
+            return Err(Rejection::new(
+                Reason::HighIdxOutOfRange,
+                format!(
+                    "plan.low_actions[{t}].high_idx = {} but there are {} subgoals",
+                    a.high_idx,
+                    subgoals.len()
+                ),
+            ));
+        }
+        low.push(LowAction { action, high_idx: a.high_idx as usize });
+    }
+    let annotations = raw
+        .turk_annotations
+        .anns
+        .into_iter()
+        .map(|a| Annotation { high_descs: a.high_descs, task_desc: a.task_desc })
+        .collect();
+    Ok(Parsed::Episode(Episode {
+        task_id: raw.task_id,
+        task_type,
+        floor_plan: raw.scene.floor_plan,
+        init,
+        init_y: ia.y,
+        subgoals,
+        has_end,
+        low,
+        annotations,
+    }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub(crate) fn minimal(task_id: &str, low: &str, high: &str) -> String {
+        format!(
+            r#"{{"task_id": "{task_id}", "task_type": "pick_and_place_simple",
+            "images": [{{"x": [1, 2, [3]]}}],
+            "scene": {{"floor_plan": "FloorPlan1", "init_action": {{"x": -0.75, "y": 0.9, "z": 1.5, "rotation": 90, "horizon": 30}}}},
+            "plan": {{"high_pddl": [{high}], "low_actions": [{low}]}},
+            "turk_annotations": {{"anns": [{{"high_descs": ["go", "pick"], "task_desc": "do it"}}]}}}}"#
+        )
+    }
+
+    const HIGH: &str = r#"{"discrete_action": {"action": "GotoLocation"}, "planner_action": {"action": "GotoLocation", "location": "loc|-2|6|1|30"}},
+        {"discrete_action": {"action": "PickupObject"}, "planner_action": {"action": "PickupObject"}},
+        {"discrete_action": {"action": "NoOp"}, "planner_action": {"action": "End"}}"#;
+    const LOW: &str = r#"{"high_idx": 0, "discrete_action": {"action": "MoveAhead_25", "args": {"mask": [[1, 2]]}}},
+        {"high_idx": 1, "discrete_action": {"action": "PickupObject"}}"#;
+
+    #[test]
+    fn parses_a_minimal_episode() {
+        let Parsed::Episode(e) = parse(minimal("trial_1", LOW, HIGH).as_bytes()).unwrap() else {
+            panic!("expected an episode")
+        };
+        assert_eq!(e.init, Pose { gx: -3, gz: 6, rotation: 90, horizon: 30 });
+        assert!(e.has_end);
+        assert_eq!(e.subgoals.len(), 2);
+        assert_eq!(
+            e.subgoals[0].location,
+            Some(GridGoal { gx: -2, gz: 6, dir: 1, horizon: 30 })
+        );
+        assert_eq!(e.low[1], LowAction { action: Action::PickupObject, high_idx: 1 });
+    }
+
+    fn reason(text: &str) -> Reason {
+        parse(text.as_bytes()).unwrap_err().reason
+    }
+
+    #[test]
+    fn rejections_name_their_reason() {
+        let ok = minimal("trial_1", LOW, HIGH);
+        assert_eq!(reason(&ok[..ok.len() - 10]), Reason::InvalidJson);
+        assert_eq!(reason(&minimal("../x", LOW, HIGH)), Reason::BadTaskId);
+        assert_eq!(
+            reason(&minimal("t", &LOW.replace("MoveAhead_25", "Fly"), HIGH)),
+            Reason::UnknownAction
+        );
+        assert_eq!(
+            reason(&minimal("t", &LOW.replace("\"high_idx\": 1", "\"high_idx\": 2"), HIGH)),
+            Reason::HighIdxOutOfRange
+        );
+        assert_eq!(reason(&ok.replace("\"rotation\": 90", "\"rotation\": 45")), Reason::BadRotation);
+        assert_eq!(reason(&ok.replace("\"horizon\": 30", "\"horizon\": 75")), Reason::BadHorizon);
+        assert_eq!(reason(&ok.replace("\"horizon\": 30", "\"horizon\": 10")), Reason::BadHorizon);
+        assert_eq!(reason(&ok.replace("\"x\": -0.75", "\"x\": 1e3")), Reason::BadCoordinate);
+        assert_eq!(reason(&ok.replace("\"x\": -0.75", "\"x\": \"a\"")), Reason::BadField);
+        assert_eq!(reason(&ok.replace("\"task_desc\"", "\"desc\"")), Reason::BadField);
+        assert_eq!(reason(&ok.replace("loc|-2|6|1|30", "loc|-2|6")), Reason::BadField);
+        let mut bad_utf8 = ok.clone().into_bytes();
+        bad_utf8[40] = 0xff;
+        assert_eq!(parse(&bad_utf8).unwrap_err().reason, Reason::InvalidUtf8);
+        let deep = format!("{}{}", "[".repeat(200), "]".repeat(200));
+        let nested = ok.replace("[{\"x\": [1, 2, [3]]}]", &deep);
+        assert_eq!(reason(&nested), Reason::InvalidJson);
+        // A whole file that is a deep array is not JSON to the parser either.
+        assert_eq!(reason(&deep), Reason::InvalidJson);
+        assert_eq!(reason("[1]"), Reason::BadField);
+        // A wrong type early does not hide broken syntax later.
+        let broken = ok.replace("\"task_id\": \"trial_1\"", "\"task_id\": 5").replace("\"do it\"}]}}", "\"do it\"}]}");
+        assert_eq!(reason(&broken), Reason::InvalidJson);
+    }
+
+    #[test]
+    fn no_plan_is_an_expected_skip() {
+        let text = r#"{"task_id": "trial_T1", "scene": {"floor_plan": "FloorPlan5",
+            "init_action": {"x": 0, "y": 0.9, "z": 0, "rotation": 0, "horizon": 30}},
+            "turk_annotations": {"anns": [{"high_descs": [], "task_desc": "x"}]}}"#;
+        assert_eq!(
+            parse(text.as_bytes()).unwrap(),
+            Parsed::NoPlan { task_id: "trial_T1".into(), floor_plan: "FloorPlan5".into(), n_annotations: 1 }
+        );
+    }
+}

@@ -1,0 +1,61 @@
+//! Command-line arguments: one clap struct per subcommand, turned into a
+//! validated stage config. Stage code never sees clap types.
+
+pub mod labels;
+pub mod schema;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Prepares the ALFRED benchmark for training and evaluating navigation
+/// (localisation) models: expert replay, goal angles, panoramas, metrics.
+///
+/// Exit codes: 0 clean run; 3 finished, but some input was rejected (listed
+/// on stderr and in OUT/manifest.json); 1 failure (bad arguments, unreadable
+/// data root, unwritable output).
+#[derive(Debug, Parser)]
+#[command(name = "alfred-prep", version, about, long_about)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    Labels(labels::LabelsArgs),
+    Schema(schema::SchemaArgs),
+}
+
+/// Parses the command line and runs the subcommand.
+pub fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let code = if e.use_stderr() { 1 } else { 0 };
+            let _ = e.print();
+            return ExitCode::from(code);
+        }
+    };
+    let result = match cli.command {
+        Command::Labels(a) => labels::run(a),
+        Command::Schema(a) => schema::run(a),
+    };
+    match result {
+        Ok(code) => ExitCode::from(code),
+        Err(e) => {
+            eprintln!("alfred-prep: error: {e:#}");
+            ExitCode::from(crate::pipeline::report::EXIT_FAILURE)
+        }
+    }
+}
+
+/// Parses a comma-separated list.
+pub fn comma_list(s: &str) -> Vec<String> {
+    s.split(',').map(str::trim).filter(|s| !s.is_empty()).map(String::from).collect()
+}
+
+/// The default `--jobs`: every core.
+pub fn default_jobs() -> usize {
+    std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+}

@@ -1,0 +1,37 @@
+//! `alfred-prep schema`.
+
+use std::path::PathBuf;
+
+use clap::Args;
+
+/// Write the Arrow schema of every output table as JSON (the files checked
+/// in under schemas/), or check that a folder matches the code.
+#[derive(Debug, Args)]
+pub struct SchemaArgs {
+    /// Folder to write the schema files into.
+    #[arg(long, default_value = "schemas")]
+    out: PathBuf,
+    /// Do not write: exit 1 when a file differs from the code.
+    #[arg(long)]
+    check: bool,
+}
+
+/// Runs `schema` and returns the exit code.
+pub fn run(args: SchemaArgs) -> anyhow::Result<u8> {
+    let mut stale = Vec::new();
+    for (name, text) in crate::schema::schema_files() {
+        let path = args.out.join(&name);
+        if args.check {
+            if std::fs::read_to_string(&path).ok().as_deref() != Some(text.as_str()) {
+                stale.push(path.display().to_string());
+            }
+        } else {
+            crate::io::write_atomic(&path, text.as_bytes())?;
+            eprintln!("wrote {}", path.display());
+        }
+    }
+    if !stale.is_empty() {
+        anyhow::bail!("schema files differ from the code: {} (run `alfred-prep schema --out {}`)", stale.join(", "), args.out.display());
+    }
+    Ok(0)
+}

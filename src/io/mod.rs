@@ -1,0 +1,100 @@
+//! Files at the edges: Parquet shards, the manifest, staged output folders.
+
+pub mod manifest;
+pub mod outdir;
+pub mod parquet;
+
+use std::path::{Path, PathBuf};
+
+/// An error writing or reading an output file, with the file it concerns.
+#[derive(Debug, thiserror::Error)]
+pub enum IoError {
+    /// A filesystem error.
+    #[error("{path}: {source}")]
+    File {
+        /// The file or folder.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// A Parquet or Arrow encoding error.
+    #[error("{path}: {source}")]
+    Parquet {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: ::parquet::errors::ParquetError,
+    },
+    /// Any other problem with a named file.
+    #[error("{path}: {message}")]
+    Other {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+impl IoError {
+    /// Wraps a filesystem error with its path.
+    pub fn file(path: &Path, source: std::io::Error) -> Self {
+        IoError::File { path: path.to_path_buf(), source }
+    }
+
+    /// Wraps a Parquet error with its path.
+    pub fn parquet(path: &Path, source: ::parquet::errors::ParquetError) -> Self {
+        IoError::Parquet { path: path.to_path_buf(), source }
+    }
+}
+
+/// Writes `bytes` to `path` through a temporary file in the same folder and
+/// a rename, so readers never see a half-written file.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
+    use std::io::Write;
+    let dir = path.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(|e| IoError::file(dir, e))?;
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    let mut f = std::fs::File::create(&tmp).map_err(|e| IoError::file(&tmp, e))?;
+    f.write_all(bytes).map_err(|e| IoError::file(&tmp, e))?;
+    f.sync_all().map_err(|e| IoError::file(&tmp, e))?;
+    drop(f);
+    std::fs::rename(&tmp, path).map_err(|e| IoError::file(path, e))
+}
+
+/// A file name made safe from any string: only `[A-Za-z0-9._-]`, never `..`.
+pub fn sanitize_file_name(name: &str) -> String {
+    let s: String = name
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() || c == '_' || c == '-' || c == '.' { c } else { '_' })
+        .collect();
+    let s = s.trim_start_matches('.').to_string();
+    if s.is_empty() {
+        "_".to_string()
+    } else {
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sanitized_names_cannot_escape() {
+        assert_eq!(sanitize_file_name("trial_T2019-1"), "trial_T2019-1");
+        assert_eq!(sanitize_file_name("../../etc/passwd"), "_.._etc_passwd");
+        assert_eq!(sanitize_file_name(".."), "_");
+        assert_eq!(sanitize_file_name(""), "_");
+    }
+
+    #[test]
+    fn atomic_write_replaces() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("a/b.json");
+        write_atomic(&p, b"1").unwrap();
+        write_atomic(&p, b"22").unwrap();
+        assert_eq!(std::fs::read(&p).unwrap(), b"22");
+        assert_eq!(std::fs::read_dir(d.path().join("a")).unwrap().count(), 1);
+    }
+}

@@ -1,0 +1,190 @@
+//! Label rows of one episode (SPEC section 3): the per-step goal angles and
+//! the granular (per annotation and subgoal) instruction examples. Pure:
+//! values in, Arrow record batches out.
+
+use std::sync::Arc;
+
+use arrow::array::{ArrayRef, BooleanBuilder, Float64Builder, Int32Builder, RecordBatch, StringBuilder};
+
+use crate::alfred::traj::Episode;
+use crate::replay::{goal_angle, goal_poses, location_mismatches, replay, subgoal_spans};
+use crate::schema;
+
+/// The label rows of one episode and what was noticed on the way.
+pub struct EpisodeLabels {
+    /// Rows of the `steps` table.
+    pub steps: RecordBatch,
+    /// Rows of the `subgoals` table.
+    pub subgoals: RecordBatch,
+    /// Navigation subgoals whose replayed end pose differs from the planner's.
+    pub location_mismatches: usize,
+    /// Annotations left out of `subgoals` because their `high_descs` count
+    /// differs from the subgoal count.
+    pub high_descs_mismatches: usize,
+}
+
+/// Replays an episode and builds its `steps` and `subgoals` rows.
+pub fn episode_labels(split: &str, ep: &Episode) -> EpisodeLabels {
+    let (poses, final_pose) = replay(ep);
+    let goals = goal_poses(ep, &poses, final_pose);
+    let n = ep.low.len();
+
+    let mut split_b = StringBuilder::with_capacity(n, n * split.len());
+    let mut task_b = StringBuilder::with_capacity(n, n * ep.task_id.len());
+    let mut t_b = Int32Builder::with_capacity(n);
+    let mut hi_b = Int32Builder::with_capacity(n);
+    let mut sub_b = StringBuilder::with_capacity(n, n * 12);
+    let mut act_b = StringBuilder::with_capacity(n, n * 12);
+    let mut x_b = Float64Builder::with_capacity(n);
+    let mut z_b = Float64Builder::with_capacity(n);
+    let mut rot_b = Int32Builder::with_capacity(n);
+    let mut hor_b = Int32Builder::with_capacity(n);
+    let mut nav_b = BooleanBuilder::with_capacity(n);
+    let mut sin_b = Float64Builder::with_capacity(n);
+    let mut cos_b = Float64Builder::with_capacity(n);
+    let mut dist_b = Float64Builder::with_capacity(n);
+    for (t, (a, pose)) in ep.low.iter().zip(&poses).enumerate() {
+        let sub = &ep.subgoals[a.high_idx];
+        split_b.append_value(split);
+        task_b.append_value(&ep.task_id);
+        t_b.append_value(t as i32);
+        hi_b.append_value(a.high_idx as i32);
+        sub_b.append_value(&sub.planner_action);
+        act_b.append_value(a.action.name());
+        x_b.append_value(pose.x());
+        z_b.append_value(pose.z());
+        rot_b.append_value(pose.rotation);
+        hor_b.append_value(pose.horizon);
+        nav_b.append_value(sub.is_nav());
+        if sub.is_nav() {
+            let g = goal_angle(pose, &goals[a.high_idx]);
+            sin_b.append_value(g.sin);
+            cos_b.append_value(g.cos);
+            dist_b.append_value(g.dist);
+        } else {
+            sin_b.append_value(0.0);
+            cos_b.append_value(0.0);
+            dist_b.append_null();
+        }
+    }
+    let cols: Vec<ArrayRef> = vec![
+        Arc::new(split_b.finish()),
+        Arc::new(task_b.finish()),
+        Arc::new(t_b.finish()),
+        Arc::new(hi_b.finish()),
+        Arc::new(sub_b.finish()),
+        Arc::new(act_b.finish()),
+        Arc::new(x_b.finish()),
+        Arc::new(z_b.finish()),
+        Arc::new(rot_b.finish()),
+        Arc::new(hor_b.finish()),
+        Arc::new(nav_b.finish()),
+        Arc::new(sin_b.finish()),
+        Arc::new(cos_b.finish()),
+        Arc::new(dist_b.finish()),
+    ];
+    let steps = RecordBatch::try_new(schema::steps(), cols).expect("steps columns match the schema");
+
+    let (subgoals, high_descs_mismatches) = subgoal_rows(split, ep);
+    EpisodeLabels {
+        steps,
+        subgoals,
+        location_mismatches: location_mismatches(ep, &goals),
+        high_descs_mismatches,
+    }
+}
+
+/// The granular examples: one row per (annotation, subgoal) for every
+/// annotation whose `high_descs` count equals the subgoal count.
+fn subgoal_rows(split: &str, ep: &Episode) -> (RecordBatch, usize) {
+    let spans = subgoal_spans(ep);
+    let k = ep.subgoals.len();
+    let mut split_b = StringBuilder::new();
+    let mut task_b = StringBuilder::new();
+    let mut rep_b = Int32Builder::new();
+    let mut hi_b = Int32Builder::new();
+    let mut sub_b = StringBuilder::new();
+    let mut ins_b = StringBuilder::new();
+    let mut next_b = StringBuilder::new();
+    let mut desc_b = StringBuilder::new();
+    let mut start_b = Int32Builder::new();
+    let mut end_b = Int32Builder::new();
+    let mut mismatches = 0;
+    for (repeat_idx, ann) in ep.annotations.iter().enumerate() {
+        if ann.high_descs.len() != k {
+            mismatches += 1;
+            continue;
+        }
+        for (h, sub) in ep.subgoals.iter().enumerate() {
+            split_b.append_value(split);
+            task_b.append_value(&ep.task_id);
+            rep_b.append_value(repeat_idx as i32);
+            hi_b.append_value(h as i32);
+            sub_b.append_value(&sub.planner_action);
+            ins_b.append_value(&ann.high_descs[h]);
+            next_b.append_option(ann.high_descs.get(h + 1));
+            desc_b.append_value(&ann.task_desc);
+            start_b.append_value(spans[h].0 as i32);
+            end_b.append_value(spans[h].1 as i32);
+        }
+    }
+    let cols: Vec<ArrayRef> = vec![
+        Arc::new(split_b.finish()),
+        Arc::new(task_b.finish()),
+        Arc::new(rep_b.finish()),
+        Arc::new(hi_b.finish()),
+        Arc::new(sub_b.finish()),
+        Arc::new(ins_b.finish()),
+        Arc::new(next_b.finish()),
+        Arc::new(desc_b.finish()),
+        Arc::new(start_b.finish()),
+        Arc::new(end_b.finish()),
+    ];
+    let batch = RecordBatch::try_new(schema::subgoals(), cols).expect("subgoal columns match the schema");
+    (batch, mismatches)
+}
+
+/// One row of the `episodes` table.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct EpisodeRow {
+    /// Split folder.
+    pub split: String,
+    /// `task_id`, or the trial folder name when the file could not tell.
+    pub task_id: String,
+    /// ALFRED task type.
+    pub task_type: Option<String>,
+    /// `scene.floor_plan`.
+    pub floor_plan: Option<String>,
+    /// Expert low actions.
+    pub n_low: Option<i32>,
+    /// Subgoals without the trailing End.
+    pub n_subgoals: Option<i32>,
+    /// Turk annotations.
+    pub n_annotations: Option<i32>,
+    /// Whether the plan ends with End.
+    pub has_end: Option<bool>,
+    /// Navigation subgoals ending away from the planner's location.
+    pub location_mismatches: Option<i32>,
+    /// `ok` or the skip reason.
+    pub status: String,
+}
+
+/// A one-row `episodes` batch.
+pub fn episode_row_batch(r: &EpisodeRow) -> RecordBatch {
+    let s = |v: &str| Arc::new(arrow::array::StringArray::from(vec![v])) as ArrayRef;
+    let so = |v: &Option<String>| Arc::new(arrow::array::StringArray::from(vec![v.clone()])) as ArrayRef;
+    let i = |v: Option<i32>| Arc::new(arrow::array::Int32Array::from(vec![v])) as ArrayRef;
+    let cols = vec![
+        s(&r.split),
+        s(&r.task_id),
+        so(&r.task_type),
+        so(&r.floor_plan),
+        i(r.n_low),
+        i(r.n_subgoals),
+        i(r.n_annotations),
+        Arc::new(arrow::array::BooleanArray::from(vec![r.has_end])) as ArrayRef,
+        i(r.location_mismatches),
+        s(&r.status),
+    ];
+    RecordBatch::try_new(schema::episodes(), cols).expect("episode columns match the schema")
+}

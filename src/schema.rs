@@ -1,0 +1,132 @@
+//! The Arrow schema of every output table, defined once. `alfred-prep
+//! schema --out schemas/` writes them as JSON; a test fails when the
+//! checked-in files drift from the code.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
+use serde_json::{json, Value};
+
+use crate::io::parquet::SCHEMA_VERSION_KEY;
+
+/// Version of the table layouts; bumped when a column changes.
+pub const SCHEMA_VERSION: &str = "1";
+
+fn with_version(fields: Vec<Field>) -> SchemaRef {
+    Arc::new(Schema::new(fields).with_metadata(HashMap::from([(
+        SCHEMA_VERSION_KEY.to_string(),
+        SCHEMA_VERSION.to_string(),
+    )])))
+}
+
+fn utf8(name: &str) -> Field {
+    Field::new(name, DataType::Utf8, false)
+}
+
+fn int32(name: &str) -> Field {
+    Field::new(name, DataType::Int32, false)
+}
+
+/// `steps`: one row per expert low action.
+pub fn steps() -> SchemaRef {
+    with_version(vec![
+        utf8("split"),
+        utf8("task_id"),
+        int32("t"),
+        int32("high_idx"),
+        utf8("subgoal_type"),
+        utf8("action"),
+        Field::new("x", DataType::Float64, false),
+        Field::new("z", DataType::Float64, false),
+        int32("rotation"),
+        int32("horizon"),
+        Field::new("is_nav", DataType::Boolean, false),
+        Field::new("goal_sin", DataType::Float64, false),
+        Field::new("goal_cos", DataType::Float64, false),
+        Field::new("goal_dist", DataType::Float64, true),
+    ])
+}
+
+/// `subgoals`: one row per (episode, annotation, subgoal).
+pub fn subgoals() -> SchemaRef {
+    with_version(vec![
+        utf8("split"),
+        utf8("task_id"),
+        int32("repeat_idx"),
+        int32("high_idx"),
+        utf8("subgoal_type"),
+        utf8("instruction"),
+        Field::new("next_instruction", DataType::Utf8, true),
+        utf8("task_desc"),
+        int32("start_t"),
+        int32("end_t"),
+    ])
+}
+
+/// `episodes`: one row per episode read, whatever became of it. Fields that
+/// a rejected episode cannot tell are null.
+pub fn episodes() -> SchemaRef {
+    with_version(vec![
+        utf8("split"),
+        utf8("task_id"),
+        Field::new("task_type", DataType::Utf8, true),
+        Field::new("floor_plan", DataType::Utf8, true),
+        Field::new("n_low", DataType::Int32, true),
+        Field::new("n_subgoals", DataType::Int32, true),
+        Field::new("n_annotations", DataType::Int32, true),
+        Field::new("has_end", DataType::Boolean, true),
+        Field::new("location_mismatches", DataType::Int32, true),
+        utf8("status"),
+    ])
+}
+
+/// Every table, by the name of its folder under `OUT` (and its file in `schemas/`).
+pub fn all_tables() -> Vec<(&'static str, SchemaRef)> {
+    vec![("steps", steps()), ("subgoals", subgoals()), ("episodes", episodes())]
+}
+
+fn type_json(dt: &DataType) -> Value {
+    match dt {
+        DataType::Utf8 => json!("utf8"),
+        DataType::Boolean => json!("bool"),
+        DataType::Int8 => json!("int8"),
+        DataType::Int16 => json!("int16"),
+        DataType::Int32 => json!("int32"),
+        DataType::Int64 => json!("int64"),
+        DataType::Float32 => json!("float32"),
+        DataType::Float64 => json!("float64"),
+        DataType::List(f) => json!({"list": field_json(f)}),
+        DataType::FixedSizeList(f, n) => json!({"fixed_size_list": field_json(f), "size": n}),
+        DataType::Struct(fields) => {
+            json!({"struct": fields.iter().map(|f| field_json(f)).collect::<Vec<_>>()})
+        }
+        other => json!(other.to_string()),
+    }
+}
+
+fn field_json(f: &Field) -> Value {
+    json!({"name": f.name(), "type": type_json(f.data_type()), "nullable": f.is_nullable()})
+}
+
+/// The JSON text of a table's schema, as checked in under `schemas/`.
+pub fn schema_json(table: &str, schema: &Schema) -> String {
+    let mut meta: Vec<_> = schema.metadata().iter().collect();
+    meta.sort();
+    let v = json!({
+        "table": table,
+        "metadata": meta.into_iter().map(|(k, v)| (k.clone(), json!(v))).collect::<serde_json::Map<_, _>>(),
+        "fields": schema.fields().iter().map(|f| field_json(f)).collect::<Vec<_>>(),
+    });
+    let mut s = serde_json::to_string_pretty(&v).expect("JSON serialises");
+    s.push('\n');
+    s
+}
+
+/// Every checked-in schema file: (file name, content).
+pub fn schema_files() -> Vec<(String, String)> {
+    all_tables()
+        .into_iter()
+        .map(|(name, s)| (format!("{name}.schema.json"), schema_json(name, &s)))
+        .collect()
+}
