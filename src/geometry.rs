@@ -189,7 +189,12 @@ mod tests {
 
     #[test]
     fn actions_move_on_the_grid() {
-        let p = Pose { gx: 0, gz: 0, rotation: 0, horizon: 30 };
+        let p = Pose {
+            gx: 0,
+            gz: 0,
+            rotation: 0,
+            horizon: 30,
+        };
         let m = Action::MoveAhead.apply(p).unwrap();
         assert_eq!((m.gx, m.gz), (0, 1));
         let r = Action::RotateRight.apply(p).unwrap();
@@ -201,7 +206,9 @@ mod tests {
         let b = Action::RotateRight.apply(r).unwrap();
         assert_eq!(Action::MoveAhead.apply(b).unwrap().gz, -1);
         // 30 + 15 + 15 = 60 is allowed, one more look down fails.
-        let d = Action::LookDown.apply(Action::LookDown.apply(p).unwrap()).unwrap();
+        let d = Action::LookDown
+            .apply(Action::LookDown.apply(p).unwrap())
+            .unwrap();
         assert_eq!(d.horizon, 60);
         assert_eq!(Action::LookDown.apply(d), None);
         assert_eq!(Action::PickupObject.apply(p), Some(p));

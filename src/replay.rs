@@ -71,7 +71,12 @@ pub fn goal_angle(pose: &Pose, goal: &Pose) -> GoalAngle {
     };
     let rel = wrap_deg(bearing - pose.rotation as f64);
     let r = rel.to_radians();
-    GoalAngle { rel_deg: rel, sin: r.sin(), cos: r.cos(), dist }
+    GoalAngle {
+        rel_deg: rel,
+        sin: r.sin(),
+        cos: r.cos(),
+        dist,
+    }
 }
 
 /// `[start_t, end_t)` of every subgoal's low actions.
@@ -95,7 +100,12 @@ mod tests {
     use crate::geometry::Action;
 
     fn pose(gx: i32, gz: i32, rotation: i32) -> Pose {
-        Pose { gx, gz, rotation, horizon: 30 }
+        Pose {
+            gx,
+            gz,
+            rotation,
+            horizon: 30,
+        }
     }
 
     fn close(a: f64, b: f64) -> bool {
@@ -136,7 +146,12 @@ mod tests {
         let nav = Subgoal {
             planner_action: "GotoLocation".into(),
             discrete_action: "GotoLocation".into(),
-            location: Some(GridGoal { gx: 1, gz: 1, dir: 1, horizon: 45 }),
+            location: Some(GridGoal {
+                gx: 1,
+                gz: 1,
+                dir: 1,
+                horizon: 45,
+            }),
         };
         let pick = Subgoal {
             planner_action: "PickupObject".into(),
@@ -172,15 +187,36 @@ mod tests {
         let (poses, last) = replay(&ep);
         assert_eq!(poses[0], pose(0, 0, 0));
         assert_eq!(poses[2], pose(0, 1, 90));
-        assert_eq!(poses[4], Pose { gx: 1, gz: 1, rotation: 90, horizon: 45 });
+        assert_eq!(
+            poses[4],
+            Pose {
+                gx: 1,
+                gz: 1,
+                rotation: 90,
+                horizon: 45
+            }
+        );
         assert_eq!(last, poses[4]);
         let goals = goal_poses(&ep, &poses, last);
-        assert_eq!(goals[0], Pose { gx: 1, gz: 1, rotation: 90, horizon: 45 });
+        assert_eq!(
+            goals[0],
+            Pose {
+                gx: 1,
+                gz: 1,
+                rotation: 90,
+                horizon: 45
+            }
+        );
         assert_eq!(location_mismatches(&ep, &goals), 0);
         assert_eq!(subgoal_spans(&ep), vec![(0, 4), (4, 5)]);
 
         // Without the look down the goal horizon differs from the planner's.
-        let ep2 = episode(&[(MoveAhead, 0), (RotateRight, 0), (MoveAhead, 0), (PickupObject, 1)]);
+        let ep2 = episode(&[
+            (MoveAhead, 0),
+            (RotateRight, 0),
+            (MoveAhead, 0),
+            (PickupObject, 1),
+        ]);
         let (p2, l2) = replay(&ep2);
         assert_eq!(location_mismatches(&ep2, &goal_poses(&ep2, &p2, l2)), 1);
     }

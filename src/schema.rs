@@ -83,7 +83,11 @@ pub fn episodes() -> SchemaRef {
 
 /// Every table, by the name of its folder under `OUT` (and its file in `schemas/`).
 pub fn all_tables() -> Vec<(&'static str, SchemaRef)> {
-    vec![("steps", steps()), ("subgoals", subgoals()), ("episodes", episodes())]
+    vec![
+        ("steps", steps()),
+        ("subgoals", subgoals()),
+        ("episodes", episodes()),
+    ]
 }
 
 fn type_json(dt: &DataType) -> Value {

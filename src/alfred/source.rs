@@ -57,14 +57,20 @@ fn sorted_dirs(dir: &Path) -> std::io::Result<Vec<(String, PathBuf)>> {
 
 /// The split folders present under a data root, sorted by name.
 pub fn present_splits(root: &Path) -> Result<Vec<String>, SourceError> {
-    let dirs = sorted_dirs(root).map_err(|source| SourceError::Root { path: root.into(), source })?;
+    let dirs = sorted_dirs(root).map_err(|source| SourceError::Root {
+        path: root.into(),
+        source,
+    })?;
     Ok(dirs.into_iter().map(|(n, _)| n).collect())
 }
 
 /// Lists every episode of the given splits (all present when `None`),
 /// sorted by split then path: `<split>/<task>/<trial>/traj_data.json`, or
 /// `<split>/<trial>/traj_data.json` in the test splits.
-pub fn list_episodes(root: &Path, splits: Option<&[String]>) -> Result<Vec<EpisodeRef>, SourceError> {
+pub fn list_episodes(
+    root: &Path,
+    splits: Option<&[String]>,
+) -> Result<Vec<EpisodeRef>, SourceError> {
     let present = present_splits(root)?;
     let mut wanted: Vec<String> = match splits {
         Some(s) => {
@@ -87,18 +93,29 @@ pub fn list_episodes(root: &Path, splits: Option<&[String]>) -> Result<Vec<Episo
     for split in wanted {
         let split_dir = root.join(&split);
         let listing = |d: &Path| {
-            sorted_dirs(d).map_err(|source| SourceError::Root { path: d.into(), source })
+            sorted_dirs(d).map_err(|source| SourceError::Root {
+                path: d.into(),
+                source,
+            })
         };
         for (name, dir) in listing(&split_dir)? {
             let direct = dir.join("traj_data.json");
             if direct.is_file() {
-                refs.push(EpisodeRef { split: split.clone(), trial: name, path: direct });
+                refs.push(EpisodeRef {
+                    split: split.clone(),
+                    trial: name,
+                    path: direct,
+                });
                 continue;
             }
             for (trial, tdir) in listing(&dir)? {
                 let file = tdir.join("traj_data.json");
                 if file.is_file() {
-                    refs.push(EpisodeRef { split: split.clone(), trial, path: file });
+                    refs.push(EpisodeRef {
+                        split: split.clone(),
+                        trial,
+                        path: file,
+                    });
                 }
             }
         }
@@ -163,10 +180,15 @@ mod tests {
         let items: Vec<u32> = (0..1000).collect();
         for jobs in [1, 2, 4] {
             let mut out = Vec::new();
-            ordered_map(&items, jobs, |x| x * 2, |r| {
-                out.push(r);
-                Ok::<(), ()>(())
-            })
+            ordered_map(
+                &items,
+                jobs,
+                |x| x * 2,
+                |r| {
+                    out.push(r);
+                    Ok::<(), ()>(())
+                },
+            )
             .unwrap();
             assert_eq!(out, items.iter().map(|x| x * 2).collect::<Vec<_>>());
         }
@@ -176,14 +198,19 @@ mod tests {
     fn ordered_map_stops_on_sink_error() {
         let items: Vec<u32> = (0..10_000).collect();
         let mut seen = 0;
-        let r = ordered_map(&items, 2, |x| *x, |x| {
-            seen += 1;
-            if x == 100 {
-                Err("stop")
-            } else {
-                Ok(())
-            }
-        });
+        let r = ordered_map(
+            &items,
+            2,
+            |x| *x,
+            |x| {
+                seen += 1;
+                if x == 100 {
+                    Err("stop")
+                } else {
+                    Ok(())
+                }
+            },
+        );
         assert_eq!(r, Err("stop"));
         assert_eq!(seen, 101);
     }

@@ -149,7 +149,10 @@ pub struct Rejection {
 
 impl Rejection {
     fn new(reason: Reason, detail: impl Into<String>) -> Self {
-        Rejection { reason, detail: detail.into() }
+        Rejection {
+            reason,
+            detail: detail.into(),
+        }
     }
 }
 
@@ -174,7 +177,12 @@ impl GridGoal {
             return None;
         }
         let mut num = || it.next()?.trim().parse::<i32>().ok();
-        let goal = GridGoal { gx: num()?, gz: num()?, dir: num()?, horizon: num()? };
+        let goal = GridGoal {
+            gx: num()?,
+            gz: num()?,
+            dir: num()?,
+            horizon: num()?,
+        };
         if !(0..4).contains(&goal.dir) {
             return None;
         }
@@ -477,13 +485,19 @@ pub fn parse(bytes: &[u8]) -> Result<Parsed, Rejection> {
                 ),
             ));
         }
-        low.push(LowAction { action, high_idx: a.high_idx as usize });
+        low.push(LowAction {
+            action,
+            high_idx: a.high_idx as usize,
+        });
     }
     let annotations = raw
         .turk_annotations
         .anns
         .into_iter()
-        .map(|a| Annotation { high_descs: a.high_descs, task_desc: a.task_desc })
+        .map(|a| Annotation {
+            high_descs: a.high_descs,
+            task_desc: a.task_desc,
+        })
         .collect();
     Ok(Parsed::Episode(Episode {
         task_id: raw.task_id,
@@ -523,14 +537,33 @@ mod tests {
         let Parsed::Episode(e) = parse(minimal("trial_1", LOW, HIGH).as_bytes()).unwrap() else {
             panic!("expected an episode")
         };
-        assert_eq!(e.init, Pose { gx: -3, gz: 6, rotation: 90, horizon: 30 });
+        assert_eq!(
+            e.init,
+            Pose {
+                gx: -3,
+                gz: 6,
+                rotation: 90,
+                horizon: 30
+            }
+        );
         assert!(e.has_end);
         assert_eq!(e.subgoals.len(), 2);
         assert_eq!(
             e.subgoals[0].location,
-            Some(GridGoal { gx: -2, gz: 6, dir: 1, horizon: 30 })
+            Some(GridGoal {
+                gx: -2,
+                gz: 6,
+                dir: 1,
+                horizon: 30
+            })
         );
-        assert_eq!(e.low[1], LowAction { action: Action::PickupObject, high_idx: 1 });
+        assert_eq!(
+            e.low[1],
+            LowAction {
+                action: Action::PickupObject,
+                high_idx: 1
+            }
+        );
     }
 
     fn reason(text: &str) -> Reason {
@@ -547,16 +580,41 @@ mod tests {
             Reason::UnknownAction
         );
         assert_eq!(
-            reason(&minimal("t", &LOW.replace("\"high_idx\": 1", "\"high_idx\": 2"), HIGH)),
+            reason(&minimal(
+                "t",
+                &LOW.replace("\"high_idx\": 1", "\"high_idx\": 2"),
+                HIGH
+            )),
             Reason::HighIdxOutOfRange
         );
-        assert_eq!(reason(&ok.replace("\"rotation\": 90", "\"rotation\": 45")), Reason::BadRotation);
-        assert_eq!(reason(&ok.replace("\"horizon\": 30", "\"horizon\": 75")), Reason::BadHorizon);
-        assert_eq!(reason(&ok.replace("\"horizon\": 30", "\"horizon\": 10")), Reason::BadHorizon);
-        assert_eq!(reason(&ok.replace("\"x\": -0.75", "\"x\": 1e3")), Reason::BadCoordinate);
-        assert_eq!(reason(&ok.replace("\"x\": -0.75", "\"x\": \"a\"")), Reason::BadField);
-        assert_eq!(reason(&ok.replace("\"task_desc\"", "\"desc\"")), Reason::BadField);
-        assert_eq!(reason(&ok.replace("loc|-2|6|1|30", "loc|-2|6")), Reason::BadField);
+        assert_eq!(
+            reason(&ok.replace("\"rotation\": 90", "\"rotation\": 45")),
+            Reason::BadRotation
+        );
+        assert_eq!(
+            reason(&ok.replace("\"horizon\": 30", "\"horizon\": 75")),
+            Reason::BadHorizon
+        );
+        assert_eq!(
+            reason(&ok.replace("\"horizon\": 30", "\"horizon\": 10")),
+            Reason::BadHorizon
+        );
+        assert_eq!(
+            reason(&ok.replace("\"x\": -0.75", "\"x\": 1e3")),
+            Reason::BadCoordinate
+        );
+        assert_eq!(
+            reason(&ok.replace("\"x\": -0.75", "\"x\": \"a\"")),
+            Reason::BadField
+        );
+        assert_eq!(
+            reason(&ok.replace("\"task_desc\"", "\"desc\"")),
+            Reason::BadField
+        );
+        assert_eq!(
+            reason(&ok.replace("loc|-2|6|1|30", "loc|-2|6")),
+            Reason::BadField
+        );
         let mut bad_utf8 = ok.clone().into_bytes();
         bad_utf8[40] = 0xff;
         assert_eq!(parse(&bad_utf8).unwrap_err().reason, Reason::InvalidUtf8);
@@ -567,7 +625,9 @@ mod tests {
         assert_eq!(reason(&deep), Reason::InvalidJson);
         assert_eq!(reason("[1]"), Reason::BadField);
         // A wrong type early does not hide broken syntax later.
-        let broken = ok.replace("\"task_id\": \"trial_1\"", "\"task_id\": 5").replace("\"do it\"}]}}", "\"do it\"}]}");
+        let broken = ok
+            .replace("\"task_id\": \"trial_1\"", "\"task_id\": 5")
+            .replace("\"do it\"}]}}", "\"do it\"}]}");
         assert_eq!(reason(&broken), Reason::InvalidJson);
     }
 
@@ -578,7 +638,11 @@ mod tests {
             "turk_annotations": {"anns": [{"high_descs": [], "task_desc": "x"}]}}"#;
         assert_eq!(
             parse(text.as_bytes()).unwrap(),
-            Parsed::NoPlan { task_id: "trial_T1".into(), floor_plan: "FloorPlan5".into(), n_annotations: 1 }
+            Parsed::NoPlan {
+                task_id: "trial_T1".into(),
+                floor_plan: "FloorPlan5".into(),
+                n_annotations: 1
+            }
         );
     }
 }

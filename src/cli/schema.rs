@@ -31,7 +31,11 @@ pub fn run(args: SchemaArgs) -> anyhow::Result<u8> {
         }
     }
     if !stale.is_empty() {
-        anyhow::bail!("schema files differ from the code: {} (run `alfred-prep schema --out {}`)", stale.join(", "), args.out.display());
+        anyhow::bail!(
+            "schema files differ from the code: {} (run `alfred-prep schema --out {}`)",
+            stale.join(", "),
+            args.out.display()
+        );
     }
     Ok(0)
 }

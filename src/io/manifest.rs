@@ -19,7 +19,10 @@ pub fn update_stage(out: &Path, stage: &str, entry: Value) -> Result<(), IoError
         Ok(bytes) => match serde_json::from_slice::<Value>(&bytes) {
             Ok(Value::Object(m)) => m,
             _ => {
-                eprintln!("alfred-prep: {}: not a JSON object, starting a new manifest", path.display());
+                eprintln!(
+                    "alfred-prep: {}: not a JSON object, starting a new manifest",
+                    path.display()
+                );
                 Map::new()
             }
         },
@@ -27,7 +30,10 @@ pub fn update_stage(out: &Path, stage: &str, entry: Value) -> Result<(), IoError
         Err(e) => return Err(IoError::file(&path, e)),
     };
     root.insert("tool".into(), Value::String("alfred-prep".into()));
-    root.insert("version".into(), Value::String(env!("CARGO_PKG_VERSION").into()));
+    root.insert(
+        "version".into(),
+        Value::String(env!("CARGO_PKG_VERSION").into()),
+    );
     let stages = root
         .entry("stages")
         .or_insert_with(|| Value::Object(Map::new()));
@@ -47,7 +53,10 @@ pub fn update_stage(out: &Path, stage: &str, entry: Value) -> Result<(), IoError
 pub fn read(out: &Path) -> Result<Value, IoError> {
     let path = out.join(MANIFEST);
     let bytes = std::fs::read(&path).map_err(|e| IoError::file(&path, e))?;
-    serde_json::from_slice(&bytes).map_err(|e| IoError::Other { path, message: e.to_string() })
+    serde_json::from_slice(&bytes).map_err(|e| IoError::Other {
+        path,
+        message: e.to_string(),
+    })
 }
 
 #[cfg(test)]

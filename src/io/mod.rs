@@ -38,12 +38,18 @@ pub enum IoError {
 impl IoError {
     /// Wraps a filesystem error with its path.
     pub fn file(path: &Path, source: std::io::Error) -> Self {
-        IoError::File { path: path.to_path_buf(), source }
+        IoError::File {
+            path: path.to_path_buf(),
+            source,
+        }
     }
 
     /// Wraps a Parquet error with its path.
     pub fn parquet(path: &Path, source: ::parquet::errors::ParquetError) -> Self {
-        IoError::Parquet { path: path.to_path_buf(), source }
+        IoError::Parquet {
+            path: path.to_path_buf(),
+            source,
+        }
     }
 }
 
@@ -53,7 +59,10 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
     use std::io::Write;
     let dir = path.parent().unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir).map_err(|e| IoError::file(dir, e))?;
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
     let mut f = std::fs::File::create(&tmp).map_err(|e| IoError::file(&tmp, e))?;
     f.write_all(bytes).map_err(|e| IoError::file(&tmp, e))?;
@@ -66,7 +75,13 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
 pub fn sanitize_file_name(name: &str) -> String {
     let s: String = name
         .chars()
-        .map(|c| if c.is_ascii_alphanumeric() || c == '_' || c == '-' || c == '.' { c } else { '_' })
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '_' || c == '-' || c == '.' {
+                c
+            } else {
+                '_'
+            }
+        })
         .collect();
     let s = s.trim_start_matches('.').to_string();
     if s.is_empty() {

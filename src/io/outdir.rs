@@ -26,7 +26,11 @@ impl Staging {
             std::fs::remove_dir_all(&root).map_err(|e| IoError::file(&root, e))?;
         }
         std::fs::create_dir_all(&root).map_err(|e| IoError::file(&root, e))?;
-        Ok(Staging { out: out.to_path_buf(), root, committed: false })
+        Ok(Staging {
+            out: out.to_path_buf(),
+            root,
+            committed: false,
+        })
     }
 
     /// The staging folder of a table (created on demand by its writer).
@@ -84,7 +88,10 @@ mod tests {
         std::fs::write(s.table_dir("steps").join("new.parquet"), b"new").unwrap();
         s.commit(&["steps"]).unwrap();
         assert!(!out.join("steps/old.parquet").exists());
-        assert_eq!(std::fs::read(out.join("steps/new.parquet")).unwrap(), b"new");
+        assert_eq!(
+            std::fs::read(out.join("steps/new.parquet")).unwrap(),
+            b"new"
+        );
         assert_eq!(std::fs::read(out.join("notes.txt")).unwrap(), b"mine");
         assert!(!out.join(".state/tmp/labels").exists());
     }

@@ -43,7 +43,10 @@ pub struct HashingWriter<W: Write> {
 impl<W: Write> HashingWriter<W> {
     /// Wraps a writer.
     pub fn new(inner: W) -> Self {
-        HashingWriter { inner, hasher: Sha256::new() }
+        HashingWriter {
+            inner,
+            hasher: Sha256::new(),
+        }
     }
 
     /// The inner writer and the hex digest of everything written.
@@ -73,7 +76,9 @@ pub fn hex(bytes: &[u8]) -> String {
 /// footer too, row groups closed by the caller at episode boundaries.
 pub fn writer_properties(schema_version: &str) -> WriterProperties {
     WriterProperties::builder()
-        .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).expect("valid zstd level")))
+        .set_compression(Compression::ZSTD(
+            ZstdLevel::try_new(3).expect("valid zstd level"),
+        ))
         .set_max_row_group_row_count(Some(usize::MAX))
         .set_key_value_metadata(Some(vec![KeyValue::new(
             SCHEMA_VERSION_KEY.to_string(),
@@ -99,7 +104,12 @@ pub struct ShardedWriter {
 
 impl ShardedWriter {
     /// Creates the staging folder `dir` for table `table`.
-    pub fn new(dir: &Path, table: &str, schema: SchemaRef, episodes_per_shard: usize) -> Result<Self, IoError> {
+    pub fn new(
+        dir: &Path,
+        table: &str,
+        schema: SchemaRef,
+        episodes_per_shard: usize,
+    ) -> Result<Self, IoError> {
         std::fs::create_dir_all(dir).map_err(|e| IoError::file(dir, e))?;
         Ok(ShardedWriter {
             dir: dir.to_path_buf(),
@@ -133,7 +143,9 @@ impl ShardedWriter {
 
     fn close(&mut self) -> Result<(), IoError> {
         if let Some((writer, path, rows)) = self.current.take() {
-            let hashing = writer.into_inner().map_err(|e| IoError::parquet(&path, e))?;
+            let hashing = writer
+                .into_inner()
+                .map_err(|e| IoError::parquet(&path, e))?;
             let (mut buf, sha) = hashing.finish();
             buf.flush().map_err(|e| IoError::file(&path, e))?;
             buf.get_ref().sync_all().ok();
@@ -178,7 +190,11 @@ impl ShardedWriter {
             let name = shard_name(i, n);
             let dest = self.dir.join(&name);
             std::fs::rename(&tmp, &dest).map_err(|e| IoError::file(&dest, e))?;
-            out.push(OutputFile { path: format!("{}/{}", self.table, name), rows, sha256: sha });
+            out.push(OutputFile {
+                path: format!("{}/{}", self.table, name),
+                rows,
+                sha256: sha,
+            });
         }
         Ok(out)
     }
@@ -199,8 +215,9 @@ mod tests {
 
     fn schema() -> SchemaRef {
         Arc::new(
-            Schema::new(vec![Field::new("v", DataType::Int32, false)])
-                .with_metadata(HashMap::from([(SCHEMA_VERSION_KEY.to_string(), "7".to_string())])),
+            Schema::new(vec![Field::new("v", DataType::Int32, false)]).with_metadata(
+                HashMap::from([(SCHEMA_VERSION_KEY.to_string(), "7".to_string())]),
+            ),
         )
     }
 
@@ -209,26 +226,48 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let mut w = ShardedWriter::new(dir.path(), "t", schema(), 2).unwrap();
         for ep in 0..5 {
-            let batch = RecordBatch::try_new(schema(), vec![Arc::new(Int32Array::from(vec![ep; 3]))]).unwrap();
+            let batch =
+                RecordBatch::try_new(schema(), vec![Arc::new(Int32Array::from(vec![ep; 3]))])
+                    .unwrap();
             w.write_episode(&batch).unwrap();
         }
         let files = w.finish().unwrap();
         let names: Vec<_> = files.iter().map(|f| f.path.as_str()).collect();
         assert_eq!(
             names,
-            ["t/part-00000-of-00003.parquet", "t/part-00001-of-00003.parquet", "t/part-00002-of-00003.parquet"]
+            [
+                "t/part-00000-of-00003.parquet",
+                "t/part-00001-of-00003.parquet",
+                "t/part-00002-of-00003.parquet"
+            ]
         );
         assert_eq!(files.iter().map(|f| f.rows).collect::<Vec<_>>(), [6, 6, 3]);
         let f = File::open(dir.path().join("part-00002-of-00003.parquet")).unwrap();
         let bytes = std::fs::read(dir.path().join("part-00002-of-00003.parquet")).unwrap();
         assert_eq!(files[2].sha256, hex(&Sha256::digest(&bytes)));
         let reader = ParquetRecordBatchReaderBuilder::try_new(f).unwrap();
-        assert_eq!(reader.schema().metadata().get(SCHEMA_VERSION_KEY).unwrap(), "7");
-        let kv = reader.metadata().file_metadata().key_value_metadata().unwrap();
-        assert!(kv.iter().any(|k| k.key == SCHEMA_VERSION_KEY && k.value.as_deref() == Some("7")));
-        assert!(matches!(reader.metadata().row_group(0).column(0).compression(), Compression::ZSTD(_)));
+        assert_eq!(
+            reader.schema().metadata().get(SCHEMA_VERSION_KEY).unwrap(),
+            "7"
+        );
+        let kv = reader
+            .metadata()
+            .file_metadata()
+            .key_value_metadata()
+            .unwrap();
+        assert!(kv
+            .iter()
+            .any(|k| k.key == SCHEMA_VERSION_KEY && k.value.as_deref() == Some("7")));
+        assert!(matches!(
+            reader.metadata().row_group(0).column(0).compression(),
+            Compression::ZSTD(_)
+        ));
         let batches: Vec<_> = reader.build().unwrap().map(|b| b.unwrap()).collect();
-        let col = batches[0].column(0).as_any().downcast_ref::<Int32Array>().unwrap();
+        let col = batches[0]
+            .column(0)
+            .as_any()
+            .downcast_ref::<Int32Array>()
+            .unwrap();
         assert_eq!(col.values().to_vec(), vec![4, 4, 4]);
     }
 

@@ -4,7 +4,9 @@
 
 use std::sync::Arc;
 
-use arrow::array::{ArrayRef, BooleanBuilder, Float64Builder, Int32Builder, RecordBatch, StringBuilder};
+use arrow::array::{
+    ArrayRef, BooleanBuilder, Float64Builder, Int32Builder, RecordBatch, StringBuilder,
+};
 
 use crate::alfred::traj::Episode;
 use crate::replay::{goal_angle, goal_poses, location_mismatches, replay, subgoal_spans};
@@ -83,7 +85,8 @@ pub fn episode_labels(split: &str, ep: &Episode) -> EpisodeLabels {
         Arc::new(cos_b.finish()),
         Arc::new(dist_b.finish()),
     ];
-    let steps = RecordBatch::try_new(schema::steps(), cols).expect("steps columns match the schema");
+    let steps =
+        RecordBatch::try_new(schema::steps(), cols).expect("steps columns match the schema");
 
     let (subgoals, high_descs_mismatches) = subgoal_rows(split, ep);
     EpisodeLabels {
@@ -140,7 +143,8 @@ fn subgoal_rows(split: &str, ep: &Episode) -> (RecordBatch, usize) {
         Arc::new(start_b.finish()),
         Arc::new(end_b.finish()),
     ];
-    let batch = RecordBatch::try_new(schema::subgoals(), cols).expect("subgoal columns match the schema");
+    let batch =
+        RecordBatch::try_new(schema::subgoals(), cols).expect("subgoal columns match the schema");
     (batch, mismatches)
 }
 
@@ -172,7 +176,8 @@ pub struct EpisodeRow {
 /// A one-row `episodes` batch.
 pub fn episode_row_batch(r: &EpisodeRow) -> RecordBatch {
     let s = |v: &str| Arc::new(arrow::array::StringArray::from(vec![v])) as ArrayRef;
-    let so = |v: &Option<String>| Arc::new(arrow::array::StringArray::from(vec![v.clone()])) as ArrayRef;
+    let so =
+        |v: &Option<String>| Arc::new(arrow::array::StringArray::from(vec![v.clone()])) as ArrayRef;
     let i = |v: Option<i32>| Arc::new(arrow::array::Int32Array::from(vec![v])) as ArrayRef;
     let cols = vec![
         s(&r.split),

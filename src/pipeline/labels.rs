@@ -46,7 +46,9 @@ impl Default for LabelsConfig {
             out: PathBuf::from("out"),
             task: TaskFilter::All,
             splits: None,
-            jobs: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+            jobs: std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1),
             episodes_per_shard: 1000,
             progress: true,
         }
@@ -110,7 +112,11 @@ impl LabelsSummary {
 /// What a worker makes of one episode file.
 enum Work {
     Rejected(Rejection),
-    NoPlan { task_id: String, floor_plan: String, n_annotations: usize },
+    NoPlan {
+        task_id: String,
+        floor_plan: String,
+        n_annotations: usize,
+    },
     Filtered(Box<EpisodeRow>),
     Labelled(Box<EpisodeRow>, Box<EpisodeLabels>, usize),
 }
@@ -121,8 +127,16 @@ fn work(r: &EpisodeRef, task: &TaskFilter) -> Work {
         Err(e) => return Work::Rejected(e),
     };
     let ep = match parsed {
-        Parsed::NoPlan { task_id, floor_plan, n_annotations } => {
-            return Work::NoPlan { task_id, floor_plan, n_annotations }
+        Parsed::NoPlan {
+            task_id,
+            floor_plan,
+            n_annotations,
+        } => {
+            return Work::NoPlan {
+                task_id,
+                floor_plan,
+                n_annotations,
+            }
         }
         Parsed::Episode(ep) => ep,
     };
@@ -156,79 +170,106 @@ pub fn run(cfg: &LabelsConfig) -> Result<LabelsSummary, StageError> {
     let staging = Staging::new(&cfg.out, "labels")?;
     let per = cfg.episodes_per_shard;
     let mut steps = ShardedWriter::new(&staging.table_dir("steps"), "steps", schema::steps(), per)?;
-    let mut subgoals = ShardedWriter::new(&staging.table_dir("subgoals"), "subgoals", schema::subgoals(), per)?;
-    let mut episodes = ShardedWriter::new(&staging.table_dir("episodes"), "episodes", schema::episodes(), per)?;
+    let mut subgoals = ShardedWriter::new(
+        &staging.table_dir("subgoals"),
+        "subgoals",
+        schema::subgoals(),
+        per,
+    )?;
+    let mut episodes = ShardedWriter::new(
+        &staging.table_dir("episodes"),
+        "episodes",
+        schema::episodes(),
+        per,
+    )?;
 
     let pb = progress::bar(refs.len() as u64, "labels", cfg.progress);
     let mut report = RunReport::default();
     let mut seen_ids: HashSet<String> = HashSet::new();
     let mut index = 0usize;
-    ordered_map(&refs, cfg.jobs, |r| work(r, &cfg.task), |w| -> Result<(), StageError> {
-        let r = &refs[index];
-        index += 1;
-        report.read += 1;
-        pb.inc(1);
-        let reject = |report: &mut RunReport, e: Rejection| {
-            report.record(&r.path, &e, |line| pb.suspend(|| eprintln!("{line}")));
-            EpisodeRow {
-                split: r.split.clone(),
-                task_id: r.trial.clone(),
-                status: e.reason.as_str().into(),
-                ..EpisodeRow::default()
-            }
-        };
-        // The first episode of a task_id in path order wins.
-        let task_id = match &w {
-            Work::Rejected(_) => None,
-            Work::NoPlan { task_id, .. } => Some(task_id.clone()),
-            Work::Filtered(row) | Work::Labelled(row, ..) => Some(row.task_id.clone()),
-        };
-        let duplicate = task_id.as_ref().is_some_and(|id| !seen_ids.insert(id.clone()));
-        let row = if duplicate {
-            let id = task_id.unwrap_or_default();
-            let mut row = reject(
-                &mut report,
-                Rejection {
-                    reason: Reason::DuplicateTaskId,
-                    detail: format!("task_id {id} was already read from an earlier episode"),
-                },
-            );
-            row.task_id = id;
-            row
-        } else {
-            match w {
-                Work::Rejected(e) => reject(&mut report, e),
-                Work::NoPlan { task_id, floor_plan, n_annotations } => {
-                    let e = Rejection { reason: Reason::NoPlan, detail: String::new() };
-                    report.record(&r.path, &e, |_| {});
-                    EpisodeRow {
-                        split: r.split.clone(),
+    ordered_map(
+        &refs,
+        cfg.jobs,
+        |r| work(r, &cfg.task),
+        |w| -> Result<(), StageError> {
+            let r = &refs[index];
+            index += 1;
+            report.read += 1;
+            pb.inc(1);
+            let reject = |report: &mut RunReport, e: Rejection| {
+                report.record(&r.path, &e, |line| pb.suspend(|| eprintln!("{line}")));
+                EpisodeRow {
+                    split: r.split.clone(),
+                    task_id: r.trial.clone(),
+                    status: e.reason.as_str().into(),
+                    ..EpisodeRow::default()
+                }
+            };
+            // The first episode of a task_id in path order wins.
+            let task_id = match &w {
+                Work::Rejected(_) => None,
+                Work::NoPlan { task_id, .. } => Some(task_id.clone()),
+                Work::Filtered(row) | Work::Labelled(row, ..) => Some(row.task_id.clone()),
+            };
+            let duplicate = task_id
+                .as_ref()
+                .is_some_and(|id| !seen_ids.insert(id.clone()));
+            let row = if duplicate {
+                let id = task_id.unwrap_or_default();
+                let mut row = reject(
+                    &mut report,
+                    Rejection {
+                        reason: Reason::DuplicateTaskId,
+                        detail: format!("task_id {id} was already read from an earlier episode"),
+                    },
+                );
+                row.task_id = id;
+                row
+            } else {
+                match w {
+                    Work::Rejected(e) => reject(&mut report, e),
+                    Work::NoPlan {
                         task_id,
-                        floor_plan: Some(floor_plan),
-                        n_annotations: Some(n_annotations as i32),
-                        status: e.reason.as_str().into(),
-                        ..EpisodeRow::default()
+                        floor_plan,
+                        n_annotations,
+                    } => {
+                        let e = Rejection {
+                            reason: Reason::NoPlan,
+                            detail: String::new(),
+                        };
+                        report.record(&r.path, &e, |_| {});
+                        EpisodeRow {
+                            split: r.split.clone(),
+                            task_id,
+                            floor_plan: Some(floor_plan),
+                            n_annotations: Some(n_annotations as i32),
+                            status: e.reason.as_str().into(),
+                            ..EpisodeRow::default()
+                        }
+                    }
+                    Work::Filtered(row) => {
+                        let e = Rejection {
+                            reason: Reason::TaskFilter,
+                            detail: String::new(),
+                        };
+                        report.record(&r.path, &e, |_| {});
+                        *row
+                    }
+                    Work::Labelled(row, labels, missing_end) => {
+                        steps.write_episode(&labels.steps)?;
+                        subgoals.write_episode(&labels.subgoals)?;
+                        report.written += 1;
+                        report.quirk("missing_end", missing_end as u64);
+                        report.quirk("location_mismatch", labels.location_mismatches as u64);
+                        report.quirk("high_descs_mismatch", labels.high_descs_mismatches as u64);
+                        *row
                     }
                 }
-                Work::Filtered(row) => {
-                    let e = Rejection { reason: Reason::TaskFilter, detail: String::new() };
-                    report.record(&r.path, &e, |_| {});
-                    *row
-                }
-                Work::Labelled(row, labels, missing_end) => {
-                    steps.write_episode(&labels.steps)?;
-                    subgoals.write_episode(&labels.subgoals)?;
-                    report.written += 1;
-                    report.quirk("missing_end", missing_end as u64);
-                    report.quirk("location_mismatch", labels.location_mismatches as u64);
-                    report.quirk("high_descs_mismatch", labels.high_descs_mismatches as u64);
-                    *row
-                }
-            }
-        };
-        episodes.write_episode(&episode_row_batch(&row))?;
-        Ok(())
-    })?;
+            };
+            episodes.write_episode(&episode_row_batch(&row))?;
+            Ok(())
+        },
+    )?;
     pb.finish_and_clear();
 
     let mut outputs = steps.finish()?;
@@ -250,5 +291,9 @@ pub fn run(cfg: &LabelsConfig) -> Result<LabelsSummary, StageError> {
         "outputs": outputs,
     });
     manifest::update_stage(&cfg.out, "labels", entry)?;
-    Ok(LabelsSummary { report, outputs, seconds })
+    Ok(LabelsSummary {
+        report,
+        outputs,
+        seconds,
+    })
 }

@@ -52,7 +52,12 @@ impl RunReport {
             *self.skipped.entry(name).or_default() += 1;
         } else {
             *self.rejected.entry(name.clone()).or_default() += 1;
-            print(format!("alfred-prep: skipped {}: {}: {}", path.display(), name, r.detail));
+            print(format!(
+                "alfred-prep: skipped {}: {}: {}",
+                path.display(),
+                name,
+                r.detail
+            ));
             self.errors.push(RejectedInput {
                 path: path.display().to_string(),
                 reason: name,
@@ -115,12 +120,29 @@ mod tests {
     fn expected_skips_keep_exit_zero() {
         let mut r = RunReport::default();
         let mut printed = Vec::new();
-        r.record(Path::new("a"), &Rejection { reason: Reason::NoPlan, detail: String::new() }, |s| printed.push(s));
+        r.record(
+            Path::new("a"),
+            &Rejection {
+                reason: Reason::NoPlan,
+                detail: String::new(),
+            },
+            |s| printed.push(s),
+        );
         assert_eq!(r.exit_code(), EXIT_OK);
         assert!(printed.is_empty());
-        r.record(Path::new("b/traj_data.json"), &Rejection { reason: Reason::InvalidJson, detail: "EOF".into() }, |s| printed.push(s));
+        r.record(
+            Path::new("b/traj_data.json"),
+            &Rejection {
+                reason: Reason::InvalidJson,
+                detail: "EOF".into(),
+            },
+            |s| printed.push(s),
+        );
         assert_eq!(r.exit_code(), EXIT_REJECTED);
-        assert_eq!(printed, vec!["alfred-prep: skipped b/traj_data.json: invalid_json: EOF"]);
+        assert_eq!(
+            printed,
+            vec!["alfred-prep: skipped b/traj_data.json: invalid_json: EOF"]
+        );
         assert_eq!(RunReport::counts_text(&r.skipped), "no_plan 1");
     }
 }
