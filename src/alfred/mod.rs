@@ -1,5 +1,6 @@
 //! ALFRED's data: `traj_data.json` types, the episode source, task names.
 
+pub mod json;
 pub mod source;
 pub mod task;
 pub mod traj;

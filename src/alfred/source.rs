@@ -123,13 +123,34 @@ pub fn list_episodes(
     Ok(refs)
 }
 
+thread_local! {
+    /// One read buffer per worker thread, reused across files: a fresh
+    /// multi-megabyte buffer per file costs more in page faults than the
+    /// parse itself.
+    static READ_BUF: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Reads a whole file into this thread's reusable buffer and hands it to `f`.
+pub fn with_file_bytes<R>(path: &Path, f: impl FnOnce(&[u8]) -> R) -> std::io::Result<R> {
+    use std::io::Read;
+    READ_BUF.with(|cell| {
+        let mut buf = cell.borrow_mut();
+        buf.clear();
+        std::fs::File::open(path)?.read_to_end(&mut buf)?;
+        let out = f(&buf);
+        if buf.capacity() > 64 << 20 {
+            *buf = Vec::new();
+        }
+        Ok(out)
+    })
+}
+
 /// Reads and parses one episode file.
 pub fn read_episode(r: &EpisodeRef) -> Result<Parsed, Rejection> {
-    let bytes = std::fs::read(&r.path).map_err(|e| Rejection {
+    with_file_bytes(&r.path, traj::parse).map_err(|e| Rejection {
         reason: Reason::Unreadable,
         detail: e.to_string(),
-    })?;
-    traj::parse(&bytes)
+    })?
 }
 
 /// Maps `f` over `items` in parallel on `jobs` threads and hands the results

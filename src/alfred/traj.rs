@@ -1,84 +1,214 @@
-//! `traj_data.json`: the serde view of the fields the stages read, and
-//! validation into a typed [`Episode`] (SPEC section 1).
+//! `traj_data.json`: the fields the stages read, and validation into a
+//! typed [`Episode`] (SPEC section 1).
 //!
-//! Fields no stage reads (`images`, the RLE `mask`s, `api_action`) are not
-//! declared, so serde_json skips them without building values while still
-//! checking that they are well-formed JSON.
+//! Fields no stage reads (`images`, the RLE `mask`s, `api_action`) are
+//! skipped by [`super::json::Reader`] without building values, while the
+//! whole file is still checked against the JSON grammar.
 
-use serde::Deserialize;
-
+use super::json::{self, JsonError, Kind, Reader};
 use crate::geometry::{Action, Pose, HORIZON_MAX, HORIZON_MIN};
 
-#[derive(Deserialize)]
+/// The fields of `traj_data.json` the stages read, as found in the file.
+#[derive(Default)]
 struct RawTraj {
-    task_id: String,
-    #[serde(default)]
+    task_id: Option<String>,
     task_type: Option<String>,
-    scene: RawScene,
-    #[serde(default)]
+    floor_plan: Option<String>,
+    init: Option<RawInit>,
     plan: Option<RawPlan>,
-    turk_annotations: RawAnnotations,
+    anns: Option<Vec<Annotation>>,
 }
 
-#[derive(Deserialize)]
-struct RawScene {
-    floor_plan: String,
-    init_action: RawInit,
-}
-
-#[derive(Deserialize)]
+#[derive(Default)]
 struct RawInit {
-    x: f64,
-    y: f64,
-    z: f64,
-    rotation: f64,
-    horizon: f64,
+    x: Option<f64>,
+    y: Option<f64>,
+    z: Option<f64>,
+    rotation: Option<f64>,
+    horizon: Option<f64>,
 }
 
-#[derive(Deserialize)]
+#[derive(Default)]
 struct RawPlan {
-    high_pddl: Vec<RawHigh>,
-    low_actions: Vec<RawLow>,
+    high_pddl: Option<Vec<RawHigh>>,
+    low_actions: Option<Vec<RawLow>>,
 }
 
-#[derive(Deserialize)]
+#[derive(Default)]
 struct RawHigh {
-    discrete_action: RawHighDiscrete,
-    planner_action: RawPlanner,
-}
-
-#[derive(Deserialize)]
-struct RawHighDiscrete {
-    action: String,
-}
-
-#[derive(Deserialize)]
-struct RawPlanner {
-    action: String,
-    #[serde(default)]
+    discrete_action: Option<String>,
+    planner_action: Option<String>,
     location: Option<String>,
 }
 
-#[derive(Deserialize)]
 struct RawLow {
     high_idx: i64,
-    discrete_action: RawLowDiscrete,
-}
-
-#[derive(Deserialize)]
-struct RawLowDiscrete {
     action: String,
 }
 
-#[derive(Deserialize)]
-struct RawAnnotations {
-    anns: Vec<RawAnnotation>,
+fn missing(field: &str) -> JsonError {
+    JsonError::Type {
+        msg: format!("missing field `{field}`"),
+    }
 }
 
-#[derive(Deserialize)]
-struct RawAnnotation {
-    high_descs: Vec<String>,
-    task_desc: String,
+fn need<T>(v: Option<T>, field: &str) -> json::Result<T> {
+    v.ok_or_else(|| missing(field))
+}
+
+/// Reads an object that holds only an `action` string we need.
+fn action_of(r: &mut Reader, what: &str) -> json::Result<(Option<String>, Option<String>)> {
+    let mut action = None;
+    let mut location = None;
+    r.object(what, |r, k| match k {
+        "action" => {
+            action = Some(r.string(what)?);
+            Ok(())
+        }
+        "location" => {
+            location = r.opt_string(what)?;
+            Ok(())
+        }
+        _ => r.skip(),
+    })?;
+    Ok((action, location))
+}
+
+fn read_traj(text: &str) -> json::Result<RawTraj> {
+    let mut r = Reader::new(text);
+    let mut t = RawTraj::default();
+    r.object("traj_data", |r, k| {
+        match k {
+            "task_id" => t.task_id = Some(r.string("task_id")?),
+            "task_type" => t.task_type = Some(r.string("task_type")?),
+            "scene" => r.object("scene", |r, k| {
+                match k {
+                    "floor_plan" => t.floor_plan = Some(r.string("scene.floor_plan")?),
+                    "init_action" => {
+                        let mut ia = RawInit::default();
+                        r.object("scene.init_action", |r, k| {
+                            let slot = match k {
+                                "x" => &mut ia.x,
+                                "y" => &mut ia.y,
+                                "z" => &mut ia.z,
+                                "rotation" => &mut ia.rotation,
+                                "horizon" => &mut ia.horizon,
+                                _ => return r.skip(),
+                            };
+                            *slot = Some(r.f64(&format!("scene.init_action.{k}"))?);
+                            Ok(())
+                        })?;
+                        t.init = Some(ia);
+                    }
+                    _ => r.skip()?,
+                }
+                Ok(())
+            })?,
+            "plan" if r.peek()? == Kind::Null => r.skip()?,
+            "plan" => {
+                let mut plan = RawPlan::default();
+                r.object("plan", |r, k| {
+                    match k {
+                        "high_pddl" => {
+                            let mut v = Vec::new();
+                            r.array("plan.high_pddl", |r, _| {
+                                let mut h = RawHigh::default();
+                                r.object("plan.high_pddl[]", |r, k| {
+                                    match k {
+                                        "discrete_action" => {
+                                            h.discrete_action =
+                                                action_of(r, "plan.high_pddl[].discrete_action")?.0
+                                        }
+                                        "planner_action" => {
+                                            let (a, loc) =
+                                                action_of(r, "plan.high_pddl[].planner_action")?;
+                                            h.planner_action = a;
+                                            h.location = loc;
+                                        }
+                                        _ => r.skip()?,
+                                    }
+                                    Ok(())
+                                })?;
+                                v.push(h);
+                                Ok(())
+                            })?;
+                            plan.high_pddl = Some(v);
+                        }
+                        "low_actions" => {
+                            let mut v = Vec::new();
+                            r.array("plan.low_actions", |r, t| {
+                                let mut high_idx = None;
+                                let mut action = None;
+                                r.object("plan.low_actions[]", |r, k| {
+                                    match k {
+                                        "high_idx" => {
+                                            high_idx = Some(r.i64("plan.low_actions[].high_idx")?)
+                                        }
+                                        "discrete_action" => {
+                                            action =
+                                                action_of(r, "plan.low_actions[].discrete_action")?
+                                                    .0
+                                        }
+                                        _ => r.skip()?,
+                                    }
+                                    Ok(())
+                                })?;
+                                let (Some(high_idx), Some(action)) = (high_idx, action) else {
+                                    return Err(missing(&format!(
+                                        "plan.low_actions[{t}].high_idx or .discrete_action.action"
+                                    )));
+                                };
+                                v.push(RawLow { high_idx, action });
+                                Ok(())
+                            })?;
+                            plan.low_actions = Some(v);
+                        }
+                        _ => r.skip()?,
+                    }
+                    Ok(())
+                })?;
+                t.plan = Some(plan);
+            }
+            "turk_annotations" => r.object("turk_annotations", |r, k| {
+                if k != "anns" {
+                    return r.skip();
+                }
+                let mut anns = Vec::new();
+                r.array("turk_annotations.anns", |r, _| {
+                    let mut descs = None;
+                    let mut task_desc = None;
+                    r.object("turk_annotations.anns[]", |r, k| {
+                        match k {
+                            "high_descs" => {
+                                let mut v = Vec::new();
+                                r.array("high_descs", |r, _| {
+                                    v.push(r.string("turk_annotations.anns[].high_descs[]")?);
+                                    Ok(())
+                                })?;
+                                descs = Some(v);
+                            }
+                            "task_desc" => {
+                                task_desc = Some(r.string("turk_annotations.anns[].task_desc")?)
+                            }
+                            _ => r.skip()?,
+                        }
+                        Ok(())
+                    })?;
+                    anns.push(Annotation {
+                        high_descs: need(descs, "turk_annotations.anns[].high_descs")?,
+                        task_desc: need(task_desc, "turk_annotations.anns[].task_desc")?,
+                    });
+                    Ok(())
+                })?;
+                t.anns = Some(anns);
+                Ok(())
+            })?,
+            _ => r.skip()?,
+        }
+        Ok(())
+    })?;
+    r.end()?;
+    Ok(t)
 }
 
 /// Why an episode was rejected (invalid input) or skipped (expected).
@@ -330,57 +460,21 @@ pub fn check_horizon(name: &str, h: f64) -> Result<i32, Rejection> {
     }
 }
 
-/// serde_json stops at the first problem, so a field of the wrong type can
-/// hide broken syntax further on: on a data error the whole text is parsed
-/// again as a plain JSON value (with serde_json's nesting limit) to tell
-/// "not JSON" from "JSON with a bad field".
-fn json_rejection(e: serde_json::Error, text: &str) -> Rejection {
-    use serde_json::error::Category;
-    match e.classify() {
-        Category::Data => match serde_json::from_str::<serde_json::Value>(text) {
+/// A type error stops reading at the first bad field, which can hide
+/// broken syntax further on: the whole text is then validated as plain JSON
+/// to tell "not JSON" from "JSON with a bad field".
+fn json_rejection(e: JsonError, text: &str) -> Rejection {
+    match e {
+        JsonError::Syntax { .. } => Rejection::new(Reason::InvalidJson, e.to_string()),
+        JsonError::Type { .. } => match json::validate(text) {
             Err(syntax) => Rejection::new(Reason::InvalidJson, syntax.to_string()),
-            Ok(_) => Rejection::new(Reason::BadField, e.to_string()),
+            Ok(()) => Rejection::new(Reason::BadField, e.to_string()),
         },
-        Category::Io | Category::Syntax | Category::Eof => {
-            Rejection::new(Reason::InvalidJson, e.to_string())
-        }
     }
 }
 
-/// serde_json's nesting limit, which ignored fields do not go through.
-pub const MAX_DEPTH: usize = 128;
-
-/// The deepest nesting of arrays and objects in a JSON text (strings
-/// skipped). Ignored fields are skipped without serde_json's recursion
-/// limit, so the limit is checked here, in one pass over the bytes.
-pub fn max_depth(bytes: &[u8]) -> usize {
-    let mut depth = 0usize;
-    let mut max = 0usize;
-    let mut i = 0;
-    let n = bytes.len();
-    while i < n {
-        match bytes[i] {
-            b'[' | b'{' => {
-                depth += 1;
-                max = max.max(depth);
-            }
-            b']' | b'}' => depth = depth.saturating_sub(1),
-            b'"' => {
-                i += 1;
-                while i < n {
-                    match bytes[i] {
-                        b'\\' => i += 1,
-                        b'"' => break,
-                        _ => {}
-                    }
-                    i += 1;
-                }
-            }
-            _ => {}
-        }
-        i += 1;
-    }
-    max
+fn bad_field(e: JsonError, text: &str) -> Rejection {
+    json_rejection(e, text)
 }
 
 /// Parses and validates the bytes of one `traj_data.json`.
@@ -391,58 +485,71 @@ pub fn parse(bytes: &[u8]) -> Result<Parsed, Rejection> {
             format!("invalid UTF-8 at byte {}", e.valid_up_to()),
         )
     })?;
-    let raw: RawTraj = serde_json::from_str(text).map_err(|e| json_rejection(e, text))?;
-    let depth = max_depth(bytes);
-    if depth > MAX_DEPTH {
-        return Err(Rejection::new(
-            Reason::InvalidJson,
-            format!("nesting depth {depth} exceeds the parser's limit of {MAX_DEPTH}"),
-        ));
-    }
-    if !valid_task_id(&raw.task_id) {
+    let raw = read_traj(text).map_err(|e| json_rejection(e, text))?;
+    let field = |v: Option<String>, name: &str| need(v, name).map_err(|e| bad_field(e, text));
+    let task_id = field(raw.task_id, "task_id")?;
+    if !valid_task_id(&task_id) {
         return Err(Rejection::new(
             Reason::BadTaskId,
-            format!("task_id {:?} is not [A-Za-z0-9_-]+", raw.task_id),
+            format!("task_id {task_id:?} is not [A-Za-z0-9_-]+"),
         ));
     }
-    let ia = &raw.scene.init_action;
-    check_coord("scene.init_action.x", ia.x)?;
-    check_coord("scene.init_action.z", ia.z)?;
-    if !ia.y.is_finite() {
+    let floor_plan = field(raw.floor_plan, "scene.floor_plan")?;
+    let ia = need(raw.init, "scene.init_action").map_err(|e| bad_field(e, text))?;
+    let num = |v: Option<f64>, name: &str| need(v, name).map_err(|e| bad_field(e, text));
+    let (x, y, z) = (
+        num(ia.x, "scene.init_action.x")?,
+        num(ia.y, "scene.init_action.y")?,
+        num(ia.z, "scene.init_action.z")?,
+    );
+    let (rot, hor) = (
+        num(ia.rotation, "scene.init_action.rotation")?,
+        num(ia.horizon, "scene.init_action.horizon")?,
+    );
+    let anns = need(raw.anns, "turk_annotations.anns").map_err(|e| bad_field(e, text))?;
+    check_coord("scene.init_action.x", x)?;
+    check_coord("scene.init_action.z", z)?;
+    if !y.is_finite() {
         return Err(Rejection::new(
             Reason::BadCoordinate,
-            format!("scene.init_action.y = {} is not finite", ia.y),
+            format!("scene.init_action.y = {y} is not finite"),
         ));
     }
-    let rotation = check_rotation("scene.init_action.rotation", ia.rotation)?;
-    let horizon = check_horizon("scene.init_action.horizon", ia.horizon)?;
+    let rotation = check_rotation("scene.init_action.rotation", rot)?;
+    let horizon = check_horizon("scene.init_action.horizon", hor)?;
     let init = Pose {
-        gx: crate::geometry::to_grid(ia.x),
-        gz: crate::geometry::to_grid(ia.z),
+        gx: crate::geometry::to_grid(x),
+        gz: crate::geometry::to_grid(z),
         rotation,
         horizon,
     };
     let Some(plan) = raw.plan else {
         return Ok(Parsed::NoPlan {
-            task_id: raw.task_id,
-            floor_plan: raw.scene.floor_plan,
-            n_annotations: raw.turk_annotations.anns.len(),
+            task_id,
+            floor_plan,
+            n_annotations: anns.len(),
         });
     };
-    let task_type = raw
-        .task_type
-        .ok_or_else(|| Rejection::new(Reason::BadField, "missing field `task_type`"))?;
-
-    let mut high = plan.high_pddl;
+    let task_type = field(raw.task_type, "task_type")?;
+    let mut high = need(plan.high_pddl, "plan.high_pddl").map_err(|e| bad_field(e, text))?;
+    let low_actions = need(plan.low_actions, "plan.low_actions").map_err(|e| bad_field(e, text))?;
+    for (k, h) in high.iter().enumerate() {
+        if h.planner_action.is_none() || h.discrete_action.is_none() {
+            return Err(bad_field(
+                JsonError::Type { msg: format!("plan.high_pddl[{k}]: missing planner_action.action or discrete_action.action") },
+                text,
+            ));
+        }
+    }
     let has_end = high
         .last()
-        .is_some_and(|h| h.planner_action.action == "End");
+        .is_some_and(|h| h.planner_action.as_deref() == Some("End"));
     if has_end {
         high.pop();
     }
     let mut subgoals = Vec::with_capacity(high.len());
     for (k, h) in high.into_iter().enumerate() {
-        let location = match &h.planner_action.location {
+        let location = match &h.location {
             Some(s) => Some(GridGoal::parse(s).ok_or_else(|| {
                 Rejection::new(
                     Reason::BadField,
@@ -452,8 +559,8 @@ pub fn parse(bytes: &[u8]) -> Result<Parsed, Rejection> {
             None => None,
         };
         let sub = Subgoal {
-            planner_action: h.planner_action.action,
-            discrete_action: h.discrete_action.action,
+            planner_action: h.planner_action.unwrap_or_default(),
+            discrete_action: h.discrete_action.unwrap_or_default(),
             location,
         };
         if sub.is_nav() && sub.location.is_none() {
@@ -464,15 +571,12 @@ pub fn parse(bytes: &[u8]) -> Result<Parsed, Rejection> {
         }
         subgoals.push(sub);
     }
-    let mut low = Vec::with_capacity(plan.low_actions.len());
-    for (t, a) in plan.low_actions.into_iter().enumerate() {
-        let action = Action::from_name(&a.discrete_action.action).ok_or_else(|| {
+    let mut low = Vec::with_capacity(low_actions.len());
+    for (t, a) in low_actions.into_iter().enumerate() {
+        let action = Action::from_name(&a.action).ok_or_else(|| {
             Rejection::new(
                 Reason::UnknownAction,
-                format!(
-                    "plan.low_actions[{t}]: unknown action {:?}",
-                    a.discrete_action.action
-                ),
+                format!("plan.low_actions[{t}]: unknown action {:?}", a.action),
             )
         })?;
         if a.high_idx < 0 || a.high_idx as usize >= subgoals.len() {
@@ -490,25 +594,16 @@ pub fn parse(bytes: &[u8]) -> Result<Parsed, Rejection> {
             high_idx: a.high_idx as usize,
         });
     }
-    let annotations = raw
-        .turk_annotations
-        .anns
-        .into_iter()
-        .map(|a| Annotation {
-            high_descs: a.high_descs,
-            task_desc: a.task_desc,
-        })
-        .collect();
     Ok(Parsed::Episode(Episode {
-        task_id: raw.task_id,
+        task_id,
         task_type,
-        floor_plan: raw.scene.floor_plan,
+        floor_plan,
         init,
-        init_y: ia.y,
+        init_y: y,
         subgoals,
         has_end,
         low,
-        annotations,
+        annotations: anns,
     }))
 }
 
