@@ -20,7 +20,7 @@ pub struct EpisodeRef {
 #[derive(Debug, thiserror::Error)]
 pub enum SourceError {
     /// The data root cannot be listed.
-    #[error("cannot read data folder {path}: {source}")]
+    #[error("cannot read data folder {path}")]
     Root {
         /// The folder.
         path: PathBuf,

@@ -9,16 +9,16 @@ use std::path::{Path, PathBuf};
 /// An error writing or reading an output file, with the file it concerns.
 #[derive(Debug, thiserror::Error)]
 pub enum IoError {
-    /// A filesystem error.
-    #[error("{path}: {source}")]
+    /// A filesystem error (the cause follows in the error chain).
+    #[error("{path}")]
     File {
         /// The file or folder.
         path: PathBuf,
         /// The cause.
         source: std::io::Error,
     },
-    /// A Parquet or Arrow encoding error.
-    #[error("{path}: {source}")]
+    /// A Parquet or Arrow encoding error (the cause follows in the chain).
+    #[error("{path}")]
     Parquet {
         /// The file.
         path: PathBuf,
