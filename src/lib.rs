@@ -11,6 +11,7 @@ pub mod cli;
 pub mod geometry;
 pub mod io;
 pub mod labels;
+pub mod nav;
 pub mod pipeline;
 pub mod replay;
 pub mod schema;

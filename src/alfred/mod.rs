@@ -1,6 +1,7 @@
 //! ALFRED's data: `traj_data.json` types, the episode source, task names.
 
 pub mod json;
+pub mod layout;
 pub mod source;
 pub mod task;
 pub mod traj;
