@@ -8,6 +8,7 @@
 
 pub mod alfred;
 pub mod cli;
+pub mod eval;
 pub mod geometry;
 pub mod io;
 pub mod labels;
