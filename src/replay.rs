@@ -171,6 +171,7 @@ mod tests {
                 .map(|&(action, high_idx)| LowAction { action, high_idx })
                 .collect(),
             annotations: vec![],
+            pddl: None,
         }
     }
 

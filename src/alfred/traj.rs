@@ -17,6 +17,23 @@ struct RawTraj {
     init: Option<RawInit>,
     plan: Option<RawPlan>,
     anns: Option<Vec<Annotation>>,
+    pddl: Option<PddlParams>,
+}
+
+/// `pddl_params`: the task's target object types (goal-condition checks).
+/// Read leniently: only the goal evaluation needs it.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct PddlParams {
+    /// `object_target`.
+    pub object_target: String,
+    /// `parent_target`.
+    pub parent_target: String,
+    /// `toggle_target`.
+    pub toggle_target: String,
+    /// `mrecep_target`.
+    pub mrecep_target: String,
+    /// `object_sliced`.
+    pub object_sliced: bool,
 }
 
 #[derive(Default)]
@@ -168,6 +185,28 @@ fn read_traj(text: &str) -> json::Result<RawTraj> {
                     Ok(())
                 })?;
                 t.plan = Some(plan);
+            }
+            "pddl_params" if r.peek()? == Kind::Object => {
+                let mut p = PddlParams::default();
+                r.object("pddl_params", |r, k| {
+                    let kind = r.peek()?;
+                    match (k, kind) {
+                        ("object_sliced", Kind::Bool) => p.object_sliced = r.bool("pddl_params.object_sliced")?,
+                        (_, Kind::String) => {
+                            let v = r.string("pddl_params")?;
+                            match k {
+                                "object_target" => p.object_target = v,
+                                "parent_target" => p.parent_target = v,
+                                "toggle_target" => p.toggle_target = v,
+                                "mrecep_target" => p.mrecep_target = v,
+                                _ => {}
+                            }
+                        }
+                        _ => r.skip()?,
+                    }
+                    Ok(())
+                })?;
+                t.pddl = Some(p);
             }
             "turk_annotations" => r.object("turk_annotations", |r, k| {
                 if k != "anns" {
@@ -382,6 +421,8 @@ pub struct Episode {
     pub low: Vec<LowAction>,
     /// The Turk annotations.
     pub annotations: Vec<Annotation>,
+    /// `pddl_params`, when present and well-typed.
+    pub pddl: Option<PddlParams>,
 }
 
 /// What a `traj_data.json` holds, once parsed.
@@ -604,6 +645,7 @@ pub fn parse(bytes: &[u8]) -> Result<Parsed, Rejection> {
         has_end,
         low,
         annotations: anns,
+        pddl: raw.pddl,
     }))
 }
 

@@ -2,3 +2,4 @@
 
 pub mod f1;
 pub mod goal;
+pub mod rollout;
