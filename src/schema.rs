@@ -81,6 +81,29 @@ pub fn episodes() -> SchemaRef {
     ])
 }
 
+/// `per_unit`: one row per evaluated rollout unit with its scores.
+pub fn per_unit() -> SchemaRef {
+    let nullable = |n: &str, t: DataType| Field::new(n, t, true);
+    with_version(vec![
+        utf8("name"),
+        utf8("split"),
+        utf8("task_id"),
+        int32("repeat_idx"),
+        utf8("mode"),
+        nullable("subgoal_idx", DataType::Int32),
+        nullable("subgoal_type", DataType::Utf8),
+        nullable("success", DataType::Boolean),
+        nullable("pl", DataType::Int32),
+        nullable("expert_pl", DataType::Int32),
+        nullable("spl", DataType::Float64),
+        nullable("f1", DataType::Float64),
+        nullable("exact", DataType::Boolean),
+        nullable("gc_met", DataType::Int32),
+        nullable("gc_total", DataType::Int32),
+        utf8("status"),
+    ])
+}
+
 /// Every table, by the name of its folder under `OUT` (and its file in `schemas/`).
 pub fn all_tables() -> Vec<(&'static str, SchemaRef)> {
     vec![
@@ -127,10 +150,16 @@ pub fn schema_json(table: &str, schema: &Schema) -> String {
     s
 }
 
-/// Every checked-in schema file: (file name, content).
+/// Every checked-in schema file: (file name, content), the rollout JSON
+/// Schema included.
 pub fn schema_files() -> Vec<(String, String)> {
-    all_tables()
+    let mut files: Vec<(String, String)> = all_tables()
         .into_iter()
         .map(|(name, s)| (format!("{name}.schema.json"), schema_json(name, &s)))
-        .collect()
+        .collect();
+    let mut rollout = serde_json::to_string_pretty(&crate::eval::rollout::json_schema())
+        .expect("JSON serialises");
+    rollout.push('\n');
+    files.push(("rollout.schema.json".into(), rollout));
+    files
 }

@@ -24,7 +24,10 @@ pub fn parse_npy_xz(bytes: &[u8]) -> Result<Vec<(f64, f64)>, String> {
     }
     let (header_len, start) = match bytes[6] {
         1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
-        2 | 3 if bytes.len() >= 12 => (u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, 12),
+        2 | 3 if bytes.len() >= 12 => (
+            u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
+            12,
+        ),
         v => return Err(format!("unsupported .npy version {v}")),
     };
     let header = bytes
@@ -33,7 +36,9 @@ pub fn parse_npy_xz(bytes: &[u8]) -> Result<Vec<(f64, f64)>, String> {
         .ok_or("truncated .npy header")?;
     let compact: String = header.chars().filter(|c| !c.is_whitespace()).collect();
     if !compact.contains("'descr':'<f8'") {
-        return Err(format!("expected little-endian float64 ('<f8'), header is {header:?}"));
+        return Err(format!(
+            "expected little-endian float64 ('<f8'), header is {header:?}"
+        ));
     }
     if !compact.contains("'fortran_order':False") {
         return Err("Fortran-ordered arrays are not supported".into());
@@ -46,7 +51,10 @@ pub fn parse_npy_xz(bytes: &[u8]) -> Result<Vec<(f64, f64)>, String> {
     let dims: Vec<usize> = shape
         .split(',')
         .filter(|s| !s.is_empty())
-        .map(|s| s.parse::<usize>().map_err(|_| format!("bad shape ({shape})")))
+        .map(|s| {
+            s.parse::<usize>()
+                .map_err(|_| format!("bad shape ({shape})"))
+        })
         .collect::<Result<_, _>>()?;
     let n = match dims.as_slice() {
         [n, 2] => *n,
@@ -55,7 +63,11 @@ pub fn parse_npy_xz(bytes: &[u8]) -> Result<Vec<(f64, f64)>, String> {
     };
     let data = &bytes[start + header_len..];
     if data.len() < n * 16 {
-        return Err(format!("truncated data: {n} rows need {} bytes, found {}", n * 16, data.len()));
+        return Err(format!(
+            "truncated data: {n} rows need {} bytes, found {}",
+            n * 16,
+            data.len()
+        ));
     }
     let f = |i: usize| f64::from_le_bytes(data[i * 8..i * 8 + 8].try_into().expect("8 bytes"));
     Ok((0..n).map(|i| (f(2 * i), f(2 * i + 1))).collect())
@@ -79,20 +91,30 @@ impl Layout {
         let mut cells = HashSet::with_capacity(points.len());
         for &(x, z) in points {
             if !x.is_finite() || !z.is_finite() || x.abs() > 100.0 || z.abs() > 100.0 {
-                return Err(format!("position ({x}, {z}) is not a finite coordinate within 100 m"));
+                return Err(format!(
+                    "position ({x}, {z}) is not a finite coordinate within 100 m"
+                ));
             }
             cells.insert((to_grid(x), to_grid(z)));
         }
-        let bbox = cells.iter().fold((i32::MAX, i32::MAX, i32::MIN, i32::MIN), |b, &(x, z)| {
-            (b.0.min(x), b.1.min(z), b.2.max(x), b.3.max(z))
-        });
+        let bbox = cells
+            .iter()
+            .fold((i32::MAX, i32::MAX, i32::MIN, i32::MIN), |b, &(x, z)| {
+                (b.0.min(x), b.1.min(z), b.2.max(x), b.3.max(z))
+            });
         Ok(Layout { cells, bbox })
     }
 
     /// Loads `<dir>/<floor_plan>-layout.npy`.
     pub fn load(dir: &Path, floor_plan: &str) -> Result<Layout, LayoutError> {
-        let path = dir.join(format!("{}-layout.npy", crate::io::sanitize_file_name(floor_plan)));
-        let err = |message: String| LayoutError { path: path.clone(), message };
+        let path = dir.join(format!(
+            "{}-layout.npy",
+            crate::io::sanitize_file_name(floor_plan)
+        ));
+        let err = |message: String| LayoutError {
+            path: path.clone(),
+            message,
+        };
         let bytes = std::fs::read(&path).map_err(|e| err(e.to_string()))?;
         let points = parse_npy_xz(&bytes).map_err(err)?;
         Layout::from_points(&points).map_err(err)
@@ -104,7 +126,10 @@ mod tests {
     use super::*;
 
     fn npy(points: &[(f64, f64)]) -> Vec<u8> {
-        let mut header = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': ({}, 2), }}", points.len());
+        let mut header = format!(
+            "{{'descr': '<f8', 'fortran_order': False, 'shape': ({}, 2), }}",
+            points.len()
+        );
         while (10 + header.len() + 1) % 64 != 0 {
             header.push(' ');
         }
@@ -137,6 +162,9 @@ mod tests {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/layouts");
         let l = Layout::load(&dir, "FloorPlan8").unwrap();
         assert_eq!(l.cells.len(), 172);
-        assert!(Layout::load(&dir, "FloorPlan999").unwrap_err().to_string().contains("FloorPlan999-layout.npy"));
+        assert!(Layout::load(&dir, "FloorPlan999")
+            .unwrap_err()
+            .to_string()
+            .contains("FloorPlan999-layout.npy"));
     }
 }

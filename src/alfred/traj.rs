@@ -191,7 +191,9 @@ fn read_traj(text: &str) -> json::Result<RawTraj> {
                 r.object("pddl_params", |r, k| {
                     let kind = r.peek()?;
                     match (k, kind) {
-                        ("object_sliced", Kind::Bool) => p.object_sliced = r.bool("pddl_params.object_sliced")?,
+                        ("object_sliced", Kind::Bool) => {
+                            p.object_sliced = r.bool("pddl_params.object_sliced")?
+                        }
                         (_, Kind::String) => {
                             let v = r.string("pddl_params")?;
                             match k {
@@ -429,7 +431,7 @@ pub struct Episode {
 #[derive(Debug, Clone, PartialEq)]
 pub enum Parsed {
     /// A full episode with an expert plan.
-    Episode(Episode),
+    Episode(Box<Episode>),
     /// A test-split episode without a plan (an expected skip).
     NoPlan {
         /// The `task_id`.
@@ -635,7 +637,7 @@ pub fn parse(bytes: &[u8]) -> Result<Parsed, Rejection> {
             high_idx: a.high_idx as usize,
         });
     }
-    Ok(Parsed::Episode(Episode {
+    Ok(Parsed::Episode(Box::new(Episode {
         task_id,
         task_type,
         floor_plan,
@@ -646,7 +648,7 @@ pub fn parse(bytes: &[u8]) -> Result<Parsed, Rejection> {
         low,
         annotations: anns,
         pddl: raw.pddl,
-    }))
+    })))
 }
 
 #[cfg(test)]

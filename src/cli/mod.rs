@@ -1,6 +1,7 @@
 //! Command-line arguments: one clap struct per subcommand, turned into a
 //! validated stage config. Stage code never sees clap types.
 
+pub mod eval;
 pub mod labels;
 pub mod schema;
 
@@ -24,6 +25,8 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     Labels(labels::LabelsArgs),
+    Eval(eval::EvalArgs),
+    Rollouts(eval::RolloutsArgs),
     Schema(schema::SchemaArgs),
 }
 
@@ -39,6 +42,8 @@ pub fn main() -> ExitCode {
     };
     let result = match cli.command {
         Command::Labels(a) => labels::run(a),
+        Command::Eval(a) => eval::run(a),
+        Command::Rollouts(a) => eval::run_rollouts_cmd(a),
         Command::Schema(a) => schema::run(a),
     };
     match result {

@@ -39,15 +39,25 @@ fn remove_articles(text: &str) -> String {
 /// ALFRED's `normalize_answer`.
 pub fn normalize_answer(s: &str) -> String {
     let lower = s.to_lowercase();
-    let no_punc: String = lower.chars().filter(|c| !PUNCTUATION.contains(*c)).collect();
-    remove_articles(&no_punc).split_whitespace().collect::<Vec<_>>().join(" ")
+    let no_punc: String = lower
+        .chars()
+        .filter(|c| !PUNCTUATION.contains(*c))
+        .collect();
+    remove_articles(&no_punc)
+        .split_whitespace()
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 fn tokens(s: &str) -> Vec<String> {
     if s.is_empty() {
         return Vec::new();
     }
-    normalize_answer(s).split(' ').filter(|t| !t.is_empty()).map(String::from).collect()
+    normalize_answer(s)
+        .split(' ')
+        .filter(|t| !t.is_empty())
+        .map(String::from)
+        .collect()
 }
 
 /// ALFRED's `compute_f1(gold, pred)`.
@@ -89,8 +99,14 @@ mod tests {
 
     #[test]
     fn normalisation_matches_squad() {
-        assert_eq!(normalize_answer("MoveAhead_25 RotateLeft_90"), "moveahead25 rotateleft90");
-        assert_eq!(normalize_answer("The Cat, a hat and an apple."), "cat hat and apple");
+        assert_eq!(
+            normalize_answer("MoveAhead_25 RotateLeft_90"),
+            "moveahead25 rotateleft90"
+        );
+        assert_eq!(
+            normalize_answer("The Cat, a hat and an apple."),
+            "cat hat and apple"
+        );
         assert_eq!(normalize_answer("theatre another"), "theatre another");
         assert_eq!(normalize_answer("  A  "), "");
     }

@@ -1,5 +1,8 @@
 //! Evaluating stored rollouts with ALFRED's metrics (SPEC section 5).
 
+pub mod chart;
 pub mod f1;
 pub mod goal;
+pub mod report;
 pub mod rollout;
+pub mod score;

@@ -34,7 +34,9 @@ impl Mode {
 
     /// Parses a mode name.
     pub fn parse(s: &str) -> Option<Mode> {
-        [Mode::TeacherForced, Mode::Subgoal, Mode::Goal].into_iter().find(|m| m.as_str() == s)
+        [Mode::TeacherForced, Mode::Subgoal, Mode::Goal]
+            .into_iter()
+            .find(|m| m.as_str() == s)
     }
 }
 
@@ -64,18 +66,28 @@ fn field<'a>(o: &'a Map<String, Value>, k: &str) -> Result<&'a Value, String> {
 }
 
 fn uint(v: &Value, what: &str) -> Result<usize, String> {
-    v.as_u64().map(|n| n as usize).ok_or_else(|| format!("`{what}` must be a non-negative integer"))
+    v.as_u64()
+        .map(|n| n as usize)
+        .ok_or_else(|| format!("`{what}` must be a non-negative integer"))
 }
 
 fn string_list(v: &Value, what: &str) -> Result<Vec<String>, String> {
     v.as_array()
         .ok_or_else(|| format!("`{what}` must be a list of strings"))?
         .iter()
-        .map(|x| x.as_str().map(String::from).ok_or_else(|| format!("`{what}` must be a list of strings")))
+        .map(|x| {
+            x.as_str()
+                .map(String::from)
+                .ok_or_else(|| format!("`{what}` must be a list of strings"))
+        })
         .collect()
 }
 
-fn opt_string_list(o: &Map<String, Value>, k: &str, what: &str) -> Result<Option<Vec<String>>, String> {
+fn opt_string_list(
+    o: &Map<String, Value>,
+    k: &str,
+    what: &str,
+) -> Result<Option<Vec<String>>, String> {
     match field(o, k)? {
         Value::Null => Ok(None),
         v => string_list(v, what).map(Some),
@@ -83,35 +95,56 @@ fn opt_string_list(o: &Map<String, Value>, k: &str, what: &str) -> Result<Option
 }
 
 fn boolean(o: &Map<String, Value>, k: &str, what: &str) -> Result<bool, String> {
-    field(o, k)?.as_bool().ok_or_else(|| format!("`{what}.{k}` must be a boolean"))
+    field(o, k)?
+        .as_bool()
+        .ok_or_else(|| format!("`{what}.{k}` must be a boolean"))
 }
 
 fn final_state(v: &Value, rec: &Map<String, Value>) -> Result<FinalState, String> {
     let o = v.as_object().ok_or("`final_state` must be an object")?;
-    let objs = field(o, "objects")?.as_array().ok_or("`final_state.objects` must be a list")?;
+    let objs = field(o, "objects")?
+        .as_array()
+        .ok_or("`final_state.objects` must be a list")?;
     let mut objects = Vec::with_capacity(objs.len());
     for (i, ob) in objs.iter().enumerate() {
         let what = format!("final_state.objects[{i}]");
-        let ob = ob.as_object().ok_or_else(|| format!("`{what}` must be an object"))?;
+        let ob = ob
+            .as_object()
+            .ok_or_else(|| format!("`{what}` must be an object"))?;
         objects.push(ThorObject {
-            object_id: field(ob, "objectId")?.as_str().ok_or_else(|| format!("`{what}.objectId` must be a string"))?.to_string(),
+            object_id: field(ob, "objectId")?
+                .as_str()
+                .ok_or_else(|| format!("`{what}.objectId` must be a string"))?
+                .to_string(),
             pickupable: boolean(ob, "pickupable", &what)?,
             receptacle: boolean(ob, "receptacle", &what)?,
             toggleable: boolean(ob, "toggleable", &what)?,
-            receptacle_object_ids: opt_string_list(ob, "receptacleObjectIds", &format!("{what}.receptacleObjectIds"))?,
-            parent_receptacles: opt_string_list(ob, "parentReceptacles", &format!("{what}.parentReceptacles"))?,
+            receptacle_object_ids: opt_string_list(
+                ob,
+                "receptacleObjectIds",
+                &format!("{what}.receptacleObjectIds"),
+            )?,
+            parent_receptacles: opt_string_list(
+                ob,
+                "parentReceptacles",
+                &format!("{what}.parentReceptacles"),
+            )?,
             is_toggled: boolean(ob, "isToggled", &what)?,
             visible: boolean(ob, "visible", &what)?,
         });
     }
-    let inv = field(o, "inventoryObjects")?.as_array().ok_or("`final_state.inventoryObjects` must be a list")?;
+    let inv = field(o, "inventoryObjects")?
+        .as_array()
+        .ok_or("`final_state.inventoryObjects` must be a list")?;
     let inventory = inv
         .iter()
         .map(|x| {
             x.get("objectId")
                 .and_then(Value::as_str)
                 .map(String::from)
-                .ok_or_else(|| "`final_state.inventoryObjects[].objectId` must be a string".to_string())
+                .ok_or_else(|| {
+                    "`final_state.inventoryObjects[].objectId` must be a string".to_string()
+                })
         })
         .collect::<Result<_, _>>()?;
     let set = |k: &str| -> Result<HashSet<String>, String> {
@@ -120,17 +153,31 @@ fn final_state(v: &Value, rec: &Map<String, Value>) -> Result<FinalState, String
             Some(v) => Ok(string_list(v, k)?.into_iter().collect()),
         }
     };
-    Ok(FinalState { objects, inventory, heated: set("heated")?, cooled: set("cooled")?, cleaned: set("cleaned")? })
+    Ok(FinalState {
+        objects,
+        inventory,
+        heated: set("heated")?,
+        cooled: set("cooled")?,
+        cleaned: set("cleaned")?,
+    })
 }
 
 /// Parses one JSON Lines record.
 pub fn parse_line(line: &str) -> Result<Rollout, String> {
     let v: Value = serde_json::from_str(line).map_err(|e| format!("not JSON: {e}"))?;
-    let o = v.as_object().ok_or("a rollout record must be a JSON object")?;
-    let task_id = field(o, "task_id")?.as_str().ok_or("`task_id` must be a string")?.to_string();
+    let o = v
+        .as_object()
+        .ok_or("a rollout record must be a JSON object")?;
+    let task_id = field(o, "task_id")?
+        .as_str()
+        .ok_or("`task_id` must be a string")?
+        .to_string();
     let repeat_idx = uint(field(o, "repeat_idx")?, "repeat_idx")?;
-    let mode_s = field(o, "mode")?.as_str().ok_or("`mode` must be a string")?;
-    let mode = Mode::parse(mode_s).ok_or_else(|| format!("unknown mode {mode_s:?} (teacher_forced, subgoal, goal)"))?;
+    let mode_s = field(o, "mode")?
+        .as_str()
+        .ok_or("`mode` must be a string")?;
+    let mode = Mode::parse(mode_s)
+        .ok_or_else(|| format!("unknown mode {mode_s:?} (teacher_forced, subgoal, goal)"))?;
     let subgoal_idx = match o.get("subgoal_idx") {
         None | Some(Value::Null) => None,
         Some(v) => Some(uint(v, "subgoal_idx")?),
@@ -139,12 +186,22 @@ pub fn parse_line(line: &str) -> Result<Rollout, String> {
         return Err("subgoal mode needs `subgoal_idx`".into());
     }
     let mut actions = Vec::new();
-    for (i, a) in field(o, "actions")?.as_array().ok_or("`actions` must be a list")?.iter().enumerate() {
-        let name = a.as_str().ok_or_else(|| format!("`actions[{i}]` must be a string"))?;
+    for (i, a) in field(o, "actions")?
+        .as_array()
+        .ok_or("`actions` must be a list")?
+        .iter()
+        .enumerate()
+    {
+        let name = a
+            .as_str()
+            .ok_or_else(|| format!("`actions[{i}]` must be a string"))?;
         if name == STOP {
             break;
         }
-        actions.push(Action::from_name(name).ok_or_else(|| format!("unknown action {name:?} at actions[{i}]"))?);
+        actions.push(
+            Action::from_name(name)
+                .ok_or_else(|| format!("unknown action {name:?} at actions[{i}]"))?,
+        );
     }
     let success = match o.get("success") {
         None | Some(Value::Null) => None,
@@ -157,15 +214,32 @@ pub fn parse_line(line: &str) -> Result<Rollout, String> {
     let goal_conditions = match o.get("goal_conditions") {
         None | Some(Value::Null) => None,
         Some(v) => {
-            let pair = v.as_array().filter(|a| a.len() == 2).ok_or("`goal_conditions` must be [met, total]")?;
-            let (met, total) = (uint(&pair[0], "goal_conditions")?, uint(&pair[1], "goal_conditions")?);
+            let pair = v
+                .as_array()
+                .filter(|a| a.len() == 2)
+                .ok_or("`goal_conditions` must be [met, total]")?;
+            let (met, total) = (
+                uint(&pair[0], "goal_conditions")?,
+                uint(&pair[1], "goal_conditions")?,
+            );
             if met > total || total == 0 {
-                return Err(format!("`goal_conditions` [{met}, {total}] needs 0 <= met <= total, total > 0"));
+                return Err(format!(
+                    "`goal_conditions` [{met}, {total}] needs 0 <= met <= total, total > 0"
+                ));
             }
             Some((met as u32, total as u32))
         }
     };
-    Ok(Rollout { task_id, repeat_idx, mode: Some(mode), subgoal_idx, actions, success, final_state, goal_conditions })
+    Ok(Rollout {
+        task_id,
+        repeat_idx,
+        mode: Some(mode),
+        subgoal_idx,
+        actions,
+        success,
+        final_state,
+        goal_conditions,
+    })
 }
 
 /// One rollout as a JSON Lines record.
@@ -197,8 +271,18 @@ pub struct Leaderboard {
 
 /// ALFRED's leaderboard actions (API names).
 const API_ACTIONS: [&str; 12] = [
-    "MoveAhead", "RotateLeft", "RotateRight", "LookDown", "LookUp", "PickupObject", "PutObject", "OpenObject",
-    "CloseObject", "ToggleObjectOn", "ToggleObjectOff", "SliceObject",
+    "MoveAhead",
+    "RotateLeft",
+    "RotateRight",
+    "LookDown",
+    "LookUp",
+    "PickupObject",
+    "PutObject",
+    "OpenObject",
+    "CloseObject",
+    "ToggleObjectOn",
+    "ToggleObjectOff",
+    "SliceObject",
 ];
 
 /// Reads ALFRED's leaderboard JSON `{"tests_seen": [{task_id: [api actions]}], …}`,
@@ -206,32 +290,48 @@ const API_ACTIONS: [&str; 12] = [
 pub fn parse_leaderboard(text: &str) -> Option<Leaderboard> {
     let v: Value = serde_json::from_str(text).ok()?;
     let o = v.as_object()?;
-    if !o.keys().any(|k| k.starts_with("tests_") || k.starts_with("valid_")) || o.contains_key("task_id") {
+    if !o
+        .keys()
+        .any(|k| k.starts_with("tests_") || k.starts_with("valid_"))
+        || o.contains_key("task_id")
+    {
         return None;
     }
     let mut lb = Leaderboard::default();
     for (split, list) in o {
         let Some(list) = list.as_array() else {
-            lb.problems.push((split.clone(), "expected a list of {task_id: actions}".into()));
+            lb.problems.push((
+                split.clone(),
+                "expected a list of {task_id: actions}".into(),
+            ));
             continue;
         };
         for (i, item) in list.iter().enumerate() {
             let place = format!("{split}[{i}]");
             let Some(m) = item.as_object() else {
-                lb.problems.push((place, "expected {task_id: actions}".into()));
+                lb.problems
+                    .push((place, "expected {task_id: actions}".into()));
                 continue;
             };
             for (task_id, acts) in m {
                 let Some(acts) = acts.as_array() else {
-                    lb.problems.push((place.clone(), format!("{task_id}: actions must be a list")));
+                    lb.problems
+                        .push((place.clone(), format!("{task_id}: actions must be a list")));
                     continue;
                 };
                 let bad = acts.iter().position(|a| {
-                    !a.get("action").and_then(Value::as_str).is_some_and(|n| API_ACTIONS.contains(&n))
+                    !a.get("action")
+                        .and_then(Value::as_str)
+                        .is_some_and(|n| API_ACTIONS.contains(&n))
                 });
                 match bad {
-                    Some(j) => lb.problems.push((place.clone(), format!("{task_id}: action {j} is not a known API action"))),
-                    None => lb.entries.push((split.clone(), task_id.clone(), acts.len())),
+                    Some(j) => lb.problems.push((
+                        place.clone(),
+                        format!("{task_id}: action {j} is not a known API action"),
+                    )),
+                    None => lb
+                        .entries
+                        .push((split.clone(), task_id.clone(), acts.len())),
                 }
             }
         }
@@ -298,11 +398,16 @@ mod tests {
 
     #[test]
     fn parses_records_and_cuts_at_stop() {
-        let r = parse_line(r#"{"task_id": "t1", "repeat_idx": 2, "mode": "subgoal", "subgoal_idx": 0,
-            "actions": ["MoveAhead_25", "<<stop>>", "LookUp_15"]}"#)
+        let r = parse_line(
+            r#"{"task_id": "t1", "repeat_idx": 2, "mode": "subgoal", "subgoal_idx": 0,
+            "actions": ["MoveAhead_25", "<<stop>>", "LookUp_15"]}"#,
+        )
         .unwrap();
         assert_eq!(r.actions, vec![Action::MoveAhead]);
-        assert_eq!((r.repeat_idx, r.subgoal_idx, r.mode), (2, Some(0), Some(Mode::Subgoal)));
+        assert_eq!(
+            (r.repeat_idx, r.subgoal_idx, r.mode),
+            (2, Some(0), Some(Mode::Subgoal))
+        );
         assert_eq!(parse_line(&to_line(&r)).unwrap(), r);
     }
 
@@ -310,10 +415,22 @@ mod tests {
     fn rejects_bad_records_with_reasons() {
         let bad = |s: &str| parse_line(s).unwrap_err();
         assert!(bad("{").starts_with("not JSON"));
-        assert!(bad(r#"{"task_id": "t", "repeat_idx": 0, "mode": "subgoal", "actions": []}"#).contains("subgoal_idx"));
-        assert!(bad(r#"{"task_id": "t", "repeat_idx": 0, "mode": "goal", "actions": ["Fly"]}"#).contains("unknown action"));
-        assert!(bad(r#"{"task_id": "t", "repeat_idx": -1, "mode": "goal", "actions": []}"#).contains("repeat_idx"));
-        assert!(bad(r#"{"task_id": "t", "repeat_idx": 0, "mode": "dance", "actions": []}"#).contains("unknown mode"));
+        assert!(
+            bad(r#"{"task_id": "t", "repeat_idx": 0, "mode": "subgoal", "actions": []}"#)
+                .contains("subgoal_idx")
+        );
+        assert!(
+            bad(r#"{"task_id": "t", "repeat_idx": 0, "mode": "goal", "actions": ["Fly"]}"#)
+                .contains("unknown action")
+        );
+        assert!(
+            bad(r#"{"task_id": "t", "repeat_idx": -1, "mode": "goal", "actions": []}"#)
+                .contains("repeat_idx")
+        );
+        assert!(
+            bad(r#"{"task_id": "t", "repeat_idx": 0, "mode": "dance", "actions": []}"#)
+                .contains("unknown mode")
+        );
         assert!(bad(r#"{"task_id": "t", "repeat_idx": 0, "mode": "goal", "actions": [], "goal_conditions": [3, 2]}"#).contains("met <= total"));
         let no_field = r#"{"task_id": "t", "repeat_idx": 0, "mode": "goal", "actions": [],
             "final_state": {"objects": [{"objectId": "A"}], "inventoryObjects": []}}"#;
@@ -322,8 +439,10 @@ mod tests {
 
     #[test]
     fn reads_a_leaderboard_file() {
-        let lb = parse_leaderboard(r#"{"tests_seen": [{"trial_1": [{"action": "MoveAhead", "forceAction": true}]}],
-            "tests_unseen": [{"trial_2": [{"action": "Dance"}]}]}"#)
+        let lb = parse_leaderboard(
+            r#"{"tests_seen": [{"trial_1": [{"action": "MoveAhead", "forceAction": true}]}],
+            "tests_unseen": [{"trial_2": [{"action": "Dance"}]}]}"#,
+        )
         .unwrap();
         assert_eq!(lb.entries, vec![("tests_seen".into(), "trial_1".into(), 1)]);
         assert_eq!(lb.problems.len(), 1);

@@ -106,7 +106,9 @@ impl<'a> DistanceField<'a> {
     /// Settles nodes until `node` is final.
     fn settle(&mut self, node: usize) {
         while !self.settled[node] {
-            let Some(Reverse((d, m))) = self.heap.pop() else { return };
+            let Some(Reverse((d, m))) = self.heap.pop() else {
+                return;
+            };
             let m = m as usize;
             if self.settled[m] || d != self.dist[m] {
                 continue;
@@ -124,7 +126,11 @@ impl<'a> DistanceField<'a> {
             let (dx, dz) = step(dir);
             if let Some(from) = self.index(gx - dx, gz - dz, dir as i32) {
                 if !self.settled[from] {
-                    let w = if self.layout.cells.contains(&(gx, gz)) { MOVE } else { HEAVY };
+                    let w = if self.layout.cells.contains(&(gx, gz)) {
+                        MOVE
+                    } else {
+                        HEAVY
+                    };
                     self.relax(from, m, w);
                 }
             }
@@ -146,7 +152,8 @@ impl<'a> DistanceField<'a> {
 
     /// ALFRED's success test: fewer than [`MIN_REACH`] actions remain.
     pub fn reached(&mut self, pose: &Pose, goal_horizon: i32) -> bool {
-        self.actions(pose, goal_horizon).is_some_and(|n| n < MIN_REACH)
+        self.actions(pose, goal_horizon)
+            .is_some_and(|n| n < MIN_REACH)
     }
 }
 
@@ -177,7 +184,11 @@ pub fn replay_nav_unit(
 ) -> NavOutcome {
     if actions.is_empty() {
         let success = first_subgoal && field.reached(&start, goal.horizon);
-        return NavOutcome { success, pl: u32::from(success), fails: 0 };
+        return NavOutcome {
+            success,
+            pl: u32::from(success),
+            fails: 0,
+        };
     }
     let mut pose = start;
     let mut fails = 0;
@@ -185,7 +196,9 @@ pub fn replay_nav_unit(
     for &a in actions.iter().take(MAX_STEPS) {
         executed += 1;
         let next = match a {
-            Action::MoveAhead => Action::MoveAhead.apply(pose).filter(|p| walkable.contains(&(p.gx, p.gz))),
+            Action::MoveAhead => Action::MoveAhead
+                .apply(pose)
+                .filter(|p| walkable.contains(&(p.gx, p.gz))),
             a if a.is_navigation() => a.apply(pose),
             _ => None,
         };
@@ -199,15 +212,26 @@ pub fn replay_nav_unit(
             }
         }
         if a.is_navigation() && field.reached(&pose, goal.horizon) {
-            return NavOutcome { success: true, pl: executed, fails };
+            return NavOutcome {
+                success: true,
+                pl: executed,
+                fails,
+            };
         }
     }
-    NavOutcome { success: false, pl: executed, fails }
+    NavOutcome {
+        success: false,
+        pl: executed,
+        fails,
+    }
 }
 
 /// The walkable grid of one floor plan: `layout.npy`, plus every cell an
 /// expert stands on in the data tree, plus any `--grid` cells.
-pub fn walkable(layout: &Layout, extra: impl IntoIterator<Item = (i32, i32)>) -> HashSet<(i32, i32)> {
+pub fn walkable(
+    layout: &Layout,
+    extra: impl IntoIterator<Item = (i32, i32)>,
+) -> HashSet<(i32, i32)> {
     let mut cells = layout.cells.clone();
     cells.extend(extra);
     cells
@@ -229,12 +253,20 @@ mod tests {
                 }
             }
         }
-        let pts: Vec<(f64, f64)> = cells.iter().map(|&(x, z)| (x as f64 * 0.25, z as f64 * 0.25)).collect();
+        let pts: Vec<(f64, f64)> = cells
+            .iter()
+            .map(|&(x, z)| (x as f64 * 0.25, z as f64 * 0.25))
+            .collect();
         Layout::from_points(&pts).unwrap()
     }
 
     fn pose(gx: i32, gz: i32, rotation: i32, horizon: i32) -> Pose {
-        Pose { gx, gz, rotation, horizon }
+        Pose {
+            gx,
+            gz,
+            rotation,
+            horizon,
+        }
     }
 
     #[test]
@@ -290,19 +322,48 @@ mod tests {
         use Action::*;
         let l = drawn(&["....."]);
         let walk = walkable(&l, []);
-        let goal = GridGoal { gx: 4, gz: 0, dir: 1, horizon: 30 };
+        let goal = GridGoal {
+            gx: 4,
+            gz: 0,
+            dir: 1,
+            horizon: 30,
+        };
         let start = pose(0, 0, 90, 30);
         let run = |actions: &[Action], first: bool| {
             let mut f = DistanceField::new(&l, (4, 0, 1));
             replay_nav_unit(start, actions, first, &walk, &mut f, &goal)
         };
         // Two moves leave two actions: success at step 2.
-        assert_eq!(run(&[MoveAhead, MoveAhead, MoveAhead], false), NavOutcome { success: true, pl: 2, fails: 0 });
+        assert_eq!(
+            run(&[MoveAhead, MoveAhead, MoveAhead], false),
+            NavOutcome {
+                success: true,
+                pl: 2,
+                fails: 0
+            }
+        );
         // Moving north leaves the grid: every move fails; ten failures end it.
-        let blocked = [RotateLeft, MoveAhead, MoveAhead, MoveAhead, MoveAhead, MoveAhead, MoveAhead, MoveAhead, MoveAhead, MoveAhead, MoveAhead, MoveAhead];
-        assert_eq!(run(&blocked, false), NavOutcome { success: false, pl: 11, fails: 10 });
+        let blocked = [
+            RotateLeft, MoveAhead, MoveAhead, MoveAhead, MoveAhead, MoveAhead, MoveAhead,
+            MoveAhead, MoveAhead, MoveAhead, MoveAhead, MoveAhead,
+        ];
+        assert_eq!(
+            run(&blocked, false),
+            NavOutcome {
+                success: false,
+                pl: 11,
+                fails: 10
+            }
+        );
         // An interaction action fails and is never a success step.
-        assert_eq!(run(&[MoveAhead, PickupObject, MoveAhead], false), NavOutcome { success: true, pl: 3, fails: 1 });
+        assert_eq!(
+            run(&[MoveAhead, PickupObject, MoveAhead], false),
+            NavOutcome {
+                success: true,
+                pl: 3,
+                fails: 1
+            }
+        );
         // Immediate stop: scored at the start only for the first subgoal.
         let near = pose(3, 0, 90, 30);
         let mut f = DistanceField::new(&l, (4, 0, 1));
@@ -312,7 +373,24 @@ mod tests {
         // A look beyond 60 fails and leaves the horizon.
         let low = pose(2, 0, 90, 60);
         let mut f = DistanceField::new(&l, (4, 0, 1));
-        let o = replay_nav_unit(low, &[LookDown], false, &walk, &mut f, &GridGoal { horizon: 60, ..goal });
-        assert_eq!(o, NavOutcome { success: true, pl: 1, fails: 1 });
+        let o = replay_nav_unit(
+            low,
+            &[LookDown],
+            false,
+            &walk,
+            &mut f,
+            &GridGoal {
+                horizon: 60,
+                ..goal
+            },
+        );
+        assert_eq!(
+            o,
+            NavOutcome {
+                success: true,
+                pl: 1,
+                fails: 1
+            }
+        );
     }
 }

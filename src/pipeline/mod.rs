@@ -1,6 +1,8 @@
 //! Stage runners: each turns a validated config into outputs under `OUT`
 //! and a run report.
 
+pub mod eval;
 pub mod labels;
 pub mod progress;
 pub mod report;
+pub mod rollouts;

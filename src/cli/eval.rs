@@ -1,0 +1,166 @@
+//! `alfred-prep eval` and `alfred-prep rollouts`.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+
+use crate::eval::rollout::Mode;
+use crate::pipeline::eval::{run as run_eval, EvalConfig};
+use crate::pipeline::rollouts::{run as run_rollouts, Policy, RolloutsConfig};
+
+/// Score stored rollouts with ALFRED's metrics, without a simulator.
+///
+/// Teacher-forced units get action F1 and exact match; navigation subgoal
+/// units are replayed from the expert pose on the floor plan's walkable grid
+/// and succeed when ALFRED's shortest path to the target is under 3
+/// actions; goal units are judged by ALFRED's goal conditions over the
+/// stored final state. Writes OUT/per_unit.parquet, OUT/metrics.json,
+/// OUT/metrics.md (valid seen and unseen side by side) and OUT/metrics.png.
+/// Lines naming unknown episodes or actions, or malformed, are listed with
+/// file and line and left out (exit code 3).
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// json_2.1.0 root (every split is read for the expert cells).
+    #[arg(long, default_value = "fixtures/alfred")]
+    data: PathBuf,
+    /// ALFRED layouts folder (FloorPlanN-layout.npy).
+    #[arg(long, default_value = "fixtures/layouts")]
+    layouts: PathBuf,
+    /// A rollout file (JSON Lines, schemas/rollout.schema.json, or ALFRED's
+    /// leaderboard JSON, which is validated only). Repeat for several sets.
+    #[arg(long, required = true)]
+    rollouts: Vec<PathBuf>,
+    /// A name per --rollouts file, in order [default: the file stem].
+    #[arg(long)]
+    name: Vec<String>,
+    /// Extra walkable cells: JSON {"FloorPlan8": [[gx, gz], ...], ...}.
+    #[arg(long)]
+    grid: Option<PathBuf>,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Worker threads [default: all cores].
+    #[arg(long)]
+    jobs: Option<usize>,
+}
+
+fn read_grid(path: &PathBuf) -> anyhow::Result<HashMap<String, Vec<(i32, i32)>>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
+    let v: HashMap<String, Vec<[i32; 2]>> = serde_json::from_str(&text).with_context(|| {
+        format!(
+            "{}: expected {{\"FloorPlanN\": [[gx, gz], ...]}}",
+            path.display()
+        )
+    })?;
+    Ok(v.into_iter()
+        .map(|(k, cells)| (k, cells.into_iter().map(|[x, z]| (x, z)).collect()))
+        .collect())
+}
+
+/// Runs `eval`.
+pub fn run(a: EvalArgs) -> anyhow::Result<u8> {
+    if !a.name.is_empty() && a.name.len() != a.rollouts.len() {
+        anyhow::bail!(
+            "{} --name given for {} --rollouts files: give one per file or none",
+            a.name.len(),
+            a.rollouts.len()
+        );
+    }
+    let rollouts = a
+        .rollouts
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let name = a.name.get(i).cloned().unwrap_or_else(|| {
+                p.file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_else(|| format!("set{i}"))
+            });
+            (name, p.clone())
+        })
+        .collect();
+    let cfg = EvalConfig {
+        data: a.data,
+        layouts: a.layouts,
+        rollouts,
+        grid: a
+            .grid
+            .as_ref()
+            .map(read_grid)
+            .transpose()?
+            .unwrap_or_default(),
+        out: a.out,
+        jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
+        progress: true,
+    };
+    let s = run_eval(&cfg).context("eval")?;
+    eprintln!(
+        "eval: {} lines read, {} units scored ({} left out: {}) in {:.2} s ({:.3} s scoring); metrics in {}/metrics.md",
+        s.report.read,
+        s.report.written,
+        s.report.errors.len() as u64 + s.report.skipped.values().sum::<u64>(),
+        crate::pipeline::report::RunReport::counts_text(&s.report.skipped),
+        s.seconds,
+        s.scoring_seconds,
+        cfg.out.display()
+    );
+    let _ = s.units;
+    Ok(s.report.exit_code())
+}
+
+/// Write reference rollouts from a simple policy (JSON Lines).
+///
+/// One record per (episode, annotation, subgoal) in subgoal mode, per
+/// (episode, annotation) in teacher_forced mode. `expert` replays the
+/// expert (and stores success for non-navigation subgoals), `truncate:K`
+/// drops the last K actions of each unit, `stop` writes no actions.
+#[derive(Debug, Args)]
+pub struct RolloutsArgs {
+    /// json_2.1.0 root.
+    #[arg(long, default_value = "fixtures/alfred")]
+    data: PathBuf,
+    /// Accepted for symmetry with eval (layouts are not needed to write rollouts).
+    #[arg(long)]
+    layouts: Option<PathBuf>,
+    /// Comma-separated splits [default: every split present].
+    #[arg(long)]
+    splits: Option<String>,
+    /// expert, truncate:K or stop.
+    #[arg(long, default_value = "expert")]
+    policy: String,
+    /// subgoal or teacher_forced.
+    #[arg(long, default_value = "subgoal")]
+    mode: String,
+    /// Output file (JSON Lines).
+    #[arg(long)]
+    out: PathBuf,
+    /// Worker threads [default: all cores].
+    #[arg(long)]
+    jobs: Option<usize>,
+}
+
+/// Runs `rollouts`.
+pub fn run_rollouts_cmd(a: RolloutsArgs) -> anyhow::Result<u8> {
+    let mode = match a.mode.as_str() {
+        "subgoal" => Mode::Subgoal,
+        "teacher_forced" => Mode::TeacherForced,
+        m => anyhow::bail!("unknown mode '{m}': use subgoal or teacher_forced"),
+    };
+    let cfg = RolloutsConfig {
+        data: a.data,
+        splits: a.splits.as_deref().map(super::comma_list),
+        policy: Policy::parse(&a.policy).map_err(anyhow::Error::msg)?,
+        mode,
+        out: a.out,
+        jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
+    };
+    let (report, n) = run_rollouts(&cfg).context("rollouts")?;
+    eprintln!(
+        "rollouts: {n} records from {} episodes to {}",
+        report.written,
+        cfg.out.display()
+    );
+    Ok(report.exit_code())
+}

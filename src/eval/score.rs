@@ -1,0 +1,206 @@
+//! Scoring one rollout unit against its episode (SPEC section 5).
+
+use crate::alfred::traj::Episode;
+use crate::eval::f1::{compute_exact, compute_f1};
+use crate::eval::goal::{goal_conditions, Targets};
+use crate::eval::rollout::{Mode, Rollout};
+use crate::nav::NavOutcome;
+
+/// One row of `per_unit.parquet`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct UnitScore {
+    /// The rollout set's `--name`.
+    pub name: String,
+    /// Split of the episode.
+    pub split: String,
+    /// Episode.
+    pub task_id: String,
+    /// The episode's task type (for the per-task-type tables).
+    pub task_type: String,
+    /// Annotation index.
+    pub repeat_idx: i32,
+    /// `teacher_forced`, `subgoal` or `goal`.
+    pub mode: String,
+    /// Subgoal index (subgoal mode).
+    pub subgoal_idx: Option<i32>,
+    /// The subgoal's `planner_action.action`.
+    pub subgoal_type: Option<String>,
+    /// Success.
+    pub success: Option<bool>,
+    /// Path length: steps up to the success step (navigation), executed
+    /// actions (goal mode and failures).
+    pub pl: Option<i32>,
+    /// The expert's low actions in the unit.
+    pub expert_pl: Option<i32>,
+    /// success x min(1, expert_pl / pl).
+    pub spl: Option<f64>,
+    /// Action F1 (teacher forced).
+    pub f1: Option<f64>,
+    /// Exact match (teacher forced).
+    pub exact: Option<bool>,
+    /// Goal conditions met (goal mode).
+    pub gc_met: Option<i32>,
+    /// Goal conditions in all (goal mode).
+    pub gc_total: Option<i32>,
+    /// `ok` or why the unit was left out of the metrics.
+    pub status: String,
+}
+
+/// Statuses of units left out without being bad input.
+pub const NO_SUCCESS_GIVEN: &str = "no_success_given";
+/// An annotation too short for the subgoal's instruction.
+pub const NO_INSTRUCTION: &str = "no_instruction";
+/// Goal mode without `final_state` or `goal_conditions`.
+pub const NO_GOAL_STATE: &str = "no_goal_state";
+
+/// success x min(1, expert / pl); 0 when pl is 0.
+pub fn spl(success: bool, expert_pl: u32, pl: u32) -> f64 {
+    if !success || pl == 0 {
+        return 0.0;
+    }
+    (expert_pl as f64 / pl as f64).min(1.0)
+}
+
+/// The unit's row before scoring.
+pub fn base_row(name: &str, split: &str, ep: &Episode, r: &Rollout) -> UnitScore {
+    UnitScore {
+        name: name.to_string(),
+        split: split.to_string(),
+        task_id: ep.task_id.clone(),
+        task_type: ep.task_type.clone(),
+        repeat_idx: r.repeat_idx as i32,
+        mode: r.mode.map(Mode::as_str).unwrap_or_default().to_string(),
+        subgoal_idx: r.subgoal_idx.map(|k| k as i32),
+        subgoal_type: r
+            .subgoal_idx
+            .and_then(|k| ep.subgoals.get(k))
+            .map(|s| s.planner_action.clone()),
+        status: "ok".into(),
+        ..UnitScore::default()
+    }
+}
+
+/// Checks that a record names a unit of this episode; the error is why not.
+pub fn check_unit(ep: &Episode, r: &Rollout) -> Result<(), String> {
+    if r.repeat_idx >= ep.annotations.len() {
+        return Err(format!(
+            "repeat_idx {} but episode {} has {} annotations",
+            r.repeat_idx,
+            ep.task_id,
+            ep.annotations.len()
+        ));
+    }
+    if r.mode == Some(Mode::Subgoal) {
+        let k = r.subgoal_idx.unwrap_or(usize::MAX);
+        match ep.subgoals.get(k) {
+            None => {
+                return Err(format!(
+                    "subgoal_idx {k} but episode {} has {} subgoals",
+                    ep.task_id,
+                    ep.subgoals.len()
+                ))
+            }
+            Some(s) if s.discrete_action == "NoOp" => {
+                return Err(format!("subgoal {k} is a NoOp, never evaluated"))
+            }
+            _ => {}
+        }
+    }
+    Ok(())
+}
+
+/// Scores a teacher-forced unit: action F1 and exact match against the
+/// expert's low actions.
+pub fn score_teacher_forced(row: &mut UnitScore, ep: &Episode, r: &Rollout) {
+    let gold: Vec<&str> = ep.low.iter().map(|a| a.action.name()).collect();
+    let pred: Vec<&str> = r.actions.iter().map(|a| a.name()).collect();
+    let (g, p) = (gold.join(" "), pred.join(" "));
+    row.f1 = Some(compute_f1(&g, &p));
+    row.exact = Some(compute_exact(&g, &p));
+}
+
+/// Expert actions of subgoal `k`.
+pub fn expert_pl(ep: &Episode, k: usize) -> u32 {
+    ep.low.iter().filter(|a| a.high_idx == k).count() as u32
+}
+
+/// Fills a navigation unit's row from its replay outcome.
+pub fn fill_nav(row: &mut UnitScore, expert: u32, o: &NavOutcome) {
+    row.success = Some(o.success);
+    row.pl = Some(o.pl as i32);
+    row.expert_pl = Some(expert as i32);
+    row.spl = Some(spl(o.success, expert, o.pl));
+}
+
+/// Scores a non-navigation subgoal unit from its stored `success`.
+pub fn score_other_subgoal(row: &mut UnitScore, ep: &Episode, r: &Rollout, k: usize) {
+    let expert = expert_pl(ep, k);
+    row.expert_pl = Some(expert as i32);
+    match r.success {
+        Some(s) => {
+            let pl = r.actions.len().max(1) as u32;
+            row.success = Some(s);
+            row.pl = Some(pl as i32);
+            row.spl = Some(spl(s, expert, pl));
+        }
+        None => row.status = NO_SUCCESS_GIVEN.into(),
+    }
+}
+
+/// The goal targets of an episode (`XSliced` when `object_sliced`).
+pub fn targets(ep: &Episode) -> Option<Targets> {
+    let p = ep.pddl.as_ref()?;
+    let mut object = p.object_target.clone();
+    if p.object_sliced {
+        object.push_str("Sliced");
+    }
+    Some(Targets {
+        object,
+        parent: p.parent_target.clone(),
+        toggle: p.toggle_target.clone(),
+        mrecep: p.mrecep_target.clone(),
+    })
+}
+
+/// Scores a goal unit from its final state (or given counts).
+pub fn score_goal(row: &mut UnitScore, ep: &Episode, r: &Rollout) -> Result<(), String> {
+    let counts = match (&r.final_state, r.goal_conditions) {
+        (Some(state), _) => {
+            let t =
+                targets(ep).ok_or_else(|| format!("episode {} has no pddl_params", ep.task_id))?;
+            Some(
+                goal_conditions(&ep.task_type, &t, state)
+                    .ok_or_else(|| format!("unknown task type {}", ep.task_type))?,
+            )
+        }
+        (None, Some(gc)) => Some(gc),
+        (None, None) => None,
+    };
+    let Some((met, total)) = counts else {
+        row.status = NO_GOAL_STATE.into();
+        return Ok(());
+    };
+    let t = r.actions.len() as u32;
+    let l = ep.low.len() as u32;
+    let success = met == total;
+    row.success = Some(success);
+    row.gc_met = Some(met as i32);
+    row.gc_total = Some(total as i32);
+    row.pl = Some(t as i32);
+    row.expert_pl = Some(l as i32);
+    row.spl = Some(spl(success, l, t));
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spl_is_capped_and_zero_for_failures() {
+        assert_eq!(spl(true, 10, 5), 1.0);
+        assert_eq!(spl(true, 5, 10), 0.5);
+        assert_eq!(spl(false, 5, 5), 0.0);
+        assert_eq!(spl(true, 5, 0), 0.0);
+    }
+}

@@ -1,0 +1,429 @@
+//! The `eval` stage: scores stored rollouts with ALFRED's metrics
+//! (SPEC section 5) and writes `per_unit.parquet`, `metrics.json`,
+//! `metrics.md` and `metrics.png`.
+
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use arrow::array::{ArrayRef, BooleanArray, Float64Array, Int32Array, RecordBatch, StringArray};
+use serde_json::json;
+
+use crate::alfred::layout::Layout;
+use crate::alfred::source::{list_episodes, ordered_map, read_episode};
+use crate::alfred::traj::{Episode, Parsed};
+use crate::eval::report::{metrics_json, metrics_markdown, SetAcc};
+use crate::eval::rollout::{parse_leaderboard, parse_line, Mode, Rollout};
+use crate::eval::score::{self, UnitScore, NO_INSTRUCTION};
+use crate::io::parquet::{OutputFile, ShardedWriter};
+use crate::io::{manifest, outdir::Staging, write_atomic, IoError};
+use crate::nav::{replay_nav_unit, walkable, DistanceField};
+use crate::pipeline::labels::StageError;
+use crate::pipeline::report::{RejectedInput, RunReport};
+use crate::replay::{replay, subgoal_spans};
+use crate::schema;
+
+/// A validated `eval` configuration.
+#[derive(Debug, Clone)]
+pub struct EvalConfig {
+    /// json_2.1.0 root: the episodes the rollouts name, and the expert cells
+    /// added to the walkable grid.
+    pub data: PathBuf,
+    /// ALFRED layouts folder.
+    pub layouts: PathBuf,
+    /// Rollout files with the name of each set.
+    pub rollouts: Vec<(String, PathBuf)>,
+    /// Extra walkable cells per floor plan (`--grid FILE`).
+    pub grid: HashMap<String, Vec<(i32, i32)>>,
+    /// Output root.
+    pub out: PathBuf,
+    /// Worker threads.
+    pub jobs: usize,
+    /// Progress bars.
+    pub progress: bool,
+}
+
+/// Every episode with a plan in the data tree, by task id, and the cells
+/// the experts stand on per floor plan.
+pub struct EpisodeIndex {
+    /// task_id -> (split, episode).
+    pub episodes: HashMap<String, (String, Episode)>,
+    /// floor plan -> cells stood on by any expert.
+    pub expert_cells: HashMap<String, HashSet<(i32, i32)>>,
+}
+
+/// Reads every episode of `data` (all splits): the first of a task_id wins.
+pub fn index_episodes(data: &Path, jobs: usize) -> Result<EpisodeIndex, StageError> {
+    let refs = list_episodes(data, None)?;
+    let mut episodes = HashMap::new();
+    let mut expert_cells: HashMap<String, HashSet<(i32, i32)>> = HashMap::new();
+    ordered_map(
+        &refs,
+        jobs,
+        |r| match read_episode(r) {
+            Ok(Parsed::Episode(ep)) => {
+                let (poses, last) = replay(&ep);
+                let cells: HashSet<(i32, i32)> =
+                    poses.iter().chain([&last]).map(|p| (p.gx, p.gz)).collect();
+                Some((r.split.clone(), *ep, cells))
+            }
+            _ => None,
+        },
+        |item| -> Result<(), StageError> {
+            if let Some((split, ep, cells)) = item {
+                expert_cells
+                    .entry(ep.floor_plan.clone())
+                    .or_default()
+                    .extend(cells);
+                episodes.entry(ep.task_id.clone()).or_insert((split, ep));
+            }
+            Ok(())
+        },
+    )?;
+    Ok(EpisodeIndex {
+        episodes,
+        expert_cells,
+    })
+}
+
+/// What the stage did.
+#[derive(Debug)]
+pub struct EvalSummary {
+    /// Counts and rejected lines.
+    pub report: RunReport,
+    /// Scored units.
+    pub units: usize,
+    /// Files written.
+    pub outputs: Vec<OutputFile>,
+    /// Wall time.
+    pub seconds: f64,
+    /// Seconds spent scoring (after reading).
+    pub scoring_seconds: f64,
+}
+
+/// A floor plan's layout graph and walkable cells.
+type FloorPlanGrid = (Layout, HashSet<(i32, i32)>);
+
+struct NavJob {
+    row: usize,
+    floor_plan: String,
+    target: (i32, i32, i32),
+}
+
+fn unit_key(r: &Rollout) -> (String, usize, Mode, Option<usize>) {
+    (
+        r.task_id.clone(),
+        r.repeat_idx,
+        r.mode.unwrap_or(Mode::Goal),
+        r.subgoal_idx,
+    )
+}
+
+/// Runs the stage.
+pub fn run(cfg: &EvalConfig) -> Result<EvalSummary, StageError> {
+    let start = Instant::now();
+    let index = index_episodes(&cfg.data, cfg.jobs)?;
+    let mut report = RunReport::default();
+    let mut rows: Vec<UnitScore> = Vec::new();
+    let mut records: Vec<Rollout> = Vec::new();
+    let mut nav_jobs: Vec<NavJob> = Vec::new();
+    let mut sets: Vec<(String, SetAcc)> = Vec::new();
+    let mut set_of_row: Vec<usize> = Vec::new();
+    let reject = |report: &mut RunReport, path: String, reason: &str, detail: String| {
+        eprintln!("alfred-prep: left out {path}: {reason}: {detail}");
+        *report.rejected.entry(reason.to_string()).or_default() += 1;
+        report.errors.push(RejectedInput {
+            path,
+            reason: reason.into(),
+            detail,
+        });
+    };
+    let scoring_start = Instant::now();
+    for (name, file) in &cfg.rollouts {
+        let set_idx = sets.len();
+        sets.push((name.clone(), SetAcc::default()));
+        let text = std::fs::read_to_string(file).map_err(|e| IoError::file(file, e))?;
+        if let Some(lb) = parse_leaderboard(&text) {
+            // Leaderboard files carry no ground truth: validate them only.
+            for (place, problem) in &lb.problems {
+                reject(
+                    &mut report,
+                    format!("{}:{place}", file.display()),
+                    "bad_leaderboard_entry",
+                    problem.clone(),
+                );
+                sets[set_idx].1.rejected += 1;
+            }
+            for (split, task_id, _) in &lb.entries {
+                report.read += 1;
+                if !index.episodes.contains_key(task_id) && !split.starts_with("tests_") {
+                    reject(
+                        &mut report,
+                        format!("{}:{split}", file.display()),
+                        "unknown_episode",
+                        task_id.clone(),
+                    );
+                    sets[set_idx].1.rejected += 1;
+                }
+            }
+            continue;
+        }
+        let mut seen = HashSet::new();
+        for (i, line) in text.lines().enumerate() {
+            if line.trim().is_empty() {
+                continue;
+            }
+            report.read += 1;
+            let place = format!("{}:{}", file.display(), i + 1);
+            let r = match parse_line(line) {
+                Ok(r) => r,
+                Err(e) => {
+                    reject(&mut report, place, "bad_record", e);
+                    sets[set_idx].1.rejected += 1;
+                    continue;
+                }
+            };
+            let Some((split, ep)) = index.episodes.get(&r.task_id) else {
+                reject(
+                    &mut report,
+                    place,
+                    "unknown_episode",
+                    format!(
+                        "no episode with task_id {} under {}",
+                        r.task_id,
+                        cfg.data.display()
+                    ),
+                );
+                sets[set_idx].1.rejected += 1;
+                continue;
+            };
+            if let Err(e) = score::check_unit(ep, &r) {
+                reject(&mut report, place, "bad_unit", e);
+                sets[set_idx].1.rejected += 1;
+                continue;
+            }
+            if !seen.insert(unit_key(&r)) {
+                reject(
+                    &mut report,
+                    place,
+                    "duplicate_unit",
+                    "this unit was already given earlier in the file".into(),
+                );
+                sets[set_idx].1.rejected += 1;
+                continue;
+            }
+            let mut row = score::base_row(name, split, ep, &r);
+            match r.mode.expect("parsed mode") {
+                Mode::TeacherForced => score::score_teacher_forced(&mut row, ep, &r),
+                Mode::Goal => {
+                    if let Err(e) = score::score_goal(&mut row, ep, &r) {
+                        reject(&mut report, place, "bad_unit", e);
+                        sets[set_idx].1.rejected += 1;
+                        continue;
+                    }
+                }
+                Mode::Subgoal => {
+                    let k = r.subgoal_idx.expect("checked");
+                    let sub = &ep.subgoals[k];
+                    if ep.annotations[r.repeat_idx].high_descs.len() <= k {
+                        row.status = NO_INSTRUCTION.into();
+                    } else if let (true, Some(loc)) = (sub.is_nav(), sub.location) {
+                        nav_jobs.push(NavJob {
+                            row: rows.len(),
+                            floor_plan: ep.floor_plan.clone(),
+                            target: (loc.gx, loc.gz, loc.dir),
+                        });
+                    } else {
+                        score::score_other_subgoal(&mut row, ep, &r, k);
+                    }
+                }
+            }
+            rows.push(row);
+            records.push(r);
+            set_of_row.push(set_idx);
+        }
+    }
+
+    // Navigation units, grouped by (floor plan, target) so that each
+    // distance field is grown once and shared.
+    nav_jobs
+        .sort_by(|a, b| (&a.floor_plan, a.target, a.row).cmp(&(&b.floor_plan, b.target, b.row)));
+    let mut layouts: HashMap<String, Option<FloorPlanGrid>> = HashMap::new();
+    let mut g = 0;
+    while g < nav_jobs.len() {
+        let mut end = g;
+        while end < nav_jobs.len()
+            && nav_jobs[end].floor_plan == nav_jobs[g].floor_plan
+            && nav_jobs[end].target == nav_jobs[g].target
+        {
+            end += 1;
+        }
+        let fp = nav_jobs[g].floor_plan.clone();
+        let entry =
+            layouts
+                .entry(fp.clone())
+                .or_insert_with(|| match Layout::load(&cfg.layouts, &fp) {
+                    Ok(l) => {
+                        let extra = index.expert_cells.get(&fp).into_iter().flatten().copied();
+                        let grid = cfg.grid.get(&fp).into_iter().flatten().copied();
+                        let w = walkable(&l, extra.chain(grid));
+                        Some((l, w))
+                    }
+                    Err(e) => {
+                        eprintln!("alfred-prep: {e}");
+                        None
+                    }
+                });
+        match entry {
+            Some((layout, walk)) => {
+                let mut field = DistanceField::new(layout, nav_jobs[g].target);
+                for job in &nav_jobs[g..end] {
+                    let r = &records[job.row];
+                    let (split, ep) = &index.episodes[&r.task_id];
+                    let _ = split;
+                    let k = r.subgoal_idx.expect("subgoal unit");
+                    let (poses, last) = replay(ep);
+                    let (start_t, _) = subgoal_spans(ep)[k];
+                    let start_pose = poses.get(start_t).copied().unwrap_or(last);
+                    let goal = ep.subgoals[k].location.expect("nav subgoal");
+                    let o =
+                        replay_nav_unit(start_pose, &r.actions, k == 0, walk, &mut field, &goal);
+                    score::fill_nav(&mut rows[job.row], score::expert_pl(ep, k), &o);
+                }
+            }
+            None => {
+                for job in &nav_jobs[g..end] {
+                    rows[job.row].status = "no_layout".into();
+                    let detail = format!("no usable layout for {fp} in {}", cfg.layouts.display());
+                    reject(
+                        &mut report,
+                        format!("{}", cfg.layouts.display()),
+                        "no_layout",
+                        detail,
+                    );
+                    sets[set_of_row[job.row]].1.rejected += 1;
+                }
+            }
+        }
+        g = end;
+    }
+    let scoring_seconds = scoring_start.elapsed().as_secs_f64();
+    for (row, set) in rows.iter().zip(&set_of_row) {
+        sets[*set].1.add(row);
+    }
+    report.written = rows.iter().filter(|r| r.status == "ok").count() as u64;
+
+    // Outputs.
+    std::fs::create_dir_all(&cfg.out).map_err(|e| IoError::file(&cfg.out, e))?;
+    let staging = Staging::new(&cfg.out, "eval")?;
+    let mut writer = ShardedWriter::new(
+        &staging.table_dir("per_unit"),
+        "per_unit",
+        schema::per_unit(),
+        usize::MAX,
+    )?;
+    writer.write_episode(&per_unit_batch(&rows))?;
+    let mut outputs = writer.finish()?;
+    staging.commit(&["per_unit"])?;
+    // A single file is easier to find: per_unit/part-00000-of-00001.parquet -> per_unit.parquet.
+    let single = cfg.out.join("per_unit.parquet");
+    std::fs::rename(
+        cfg.out.join("per_unit").join("part-00000-of-00001.parquet"),
+        &single,
+    )
+    .map_err(|e| IoError::file(&single, e))?;
+    std::fs::remove_dir_all(cfg.out.join("per_unit")).map_err(|e| IoError::file(&cfg.out, e))?;
+    outputs[0].path = "per_unit.parquet".into();
+
+    let metrics = metrics_json(&sets);
+    let mut text = serde_json::to_string_pretty(&metrics).expect("JSON serialises");
+    text.push('\n');
+    write_atomic(&cfg.out.join("metrics.json"), text.as_bytes())?;
+    write_atomic(
+        &cfg.out.join("metrics.md"),
+        metrics_markdown(&sets).as_bytes(),
+    )?;
+    let png = crate::eval::chart::metrics_png(&sets);
+    write_atomic(&cfg.out.join("metrics.png"), &png)?;
+    for (name, bytes) in [
+        ("metrics.json", text.as_bytes().to_vec()),
+        ("metrics.png", png),
+    ] {
+        outputs.push(OutputFile {
+            path: name.into(),
+            rows: 0,
+            sha256: crate::io::parquet::sha256_hex(&bytes),
+        });
+    }
+    let mut skipped: BTreeMap<String, u64> = BTreeMap::new();
+    for r in rows
+        .iter()
+        .filter(|r| r.status != "ok" && r.status != "no_layout")
+    {
+        *skipped.entry(r.status.clone()).or_default() += 1;
+    }
+    report.skipped = skipped;
+    let seconds = start.elapsed().as_secs_f64();
+    let entry = json!({
+        "version": env!("CARGO_PKG_VERSION"),
+        "arguments": {
+            "data": cfg.data.display().to_string(),
+            "layouts": cfg.layouts.display().to_string(),
+            "rollouts": cfg.rollouts.iter().map(|(n, p)| json!({"name": n, "file": p.display().to_string()})).collect::<Vec<_>>(),
+            "grid_floor_plans": cfg.grid.len(),
+        },
+        "seconds": seconds,
+        "scoring_seconds": scoring_seconds,
+        "counts": report.to_json(),
+        "outputs": outputs,
+    });
+    manifest::update_stage(&cfg.out, "eval", entry)?;
+    Ok(EvalSummary {
+        report,
+        units: rows.len(),
+        outputs,
+        seconds,
+        scoring_seconds,
+    })
+}
+
+/// The rows as one `per_unit` batch.
+pub fn per_unit_batch(rows: &[UnitScore]) -> RecordBatch {
+    let s = |f: &dyn Fn(&UnitScore) -> String| {
+        Arc::new(StringArray::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
+    };
+    let so = |f: &dyn Fn(&UnitScore) -> Option<String>| {
+        Arc::new(StringArray::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
+    };
+    let i = |f: &dyn Fn(&UnitScore) -> Option<i32>| {
+        Arc::new(Int32Array::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
+    };
+    let b = |f: &dyn Fn(&UnitScore) -> Option<bool>| {
+        Arc::new(BooleanArray::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
+    };
+    let d = |f: &dyn Fn(&UnitScore) -> Option<f64>| {
+        Arc::new(Float64Array::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
+    };
+    let cols = vec![
+        s(&|r| r.name.clone()),
+        s(&|r| r.split.clone()),
+        s(&|r| r.task_id.clone()),
+        Arc::new(Int32Array::from(
+            rows.iter().map(|r| r.repeat_idx).collect::<Vec<_>>(),
+        )) as ArrayRef,
+        s(&|r| r.mode.clone()),
+        i(&|r| r.subgoal_idx),
+        so(&|r| r.subgoal_type.clone()),
+        b(&|r| r.success),
+        i(&|r| r.pl),
+        i(&|r| r.expert_pl),
+        d(&|r| r.spl),
+        d(&|r| r.f1),
+        b(&|r| r.exact),
+        i(&|r| r.gc_met),
+        i(&|r| r.gc_total),
+        s(&|r| r.status.clone()),
+    ];
+    RecordBatch::try_new(schema::per_unit(), cols).expect("per_unit columns match the schema")
+}
