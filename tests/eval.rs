@@ -219,3 +219,39 @@ fn goal_mode_uses_alfred_goal_conditions() {
     // PLW-SR: only unit 1 succeeds, SPL 1, weight L for each of three units.
     assert!((o["plw_sr"].as_f64().unwrap() - 1.0 / 3.0).abs() < 1e-12);
 }
+
+/// The chart and table a person checks by eye, against golden files
+/// (`UPDATE_GOLDEN=1 cargo test` rewrites them after an intended change).
+#[test]
+fn golden_metrics_table_and_chart() {
+    let tmp = tempfile::tempdir().unwrap();
+    let sets = [
+        ("expert", "expert", "subgoal"),
+        ("truncate3", "truncate:3", "subgoal"),
+        ("stop", "stop", "subgoal"),
+        ("expert_tf", "expert", "teacher_forced"),
+    ];
+    let files: Vec<(&str, std::path::PathBuf)> = sets
+        .iter()
+        .map(|(name, policy, mode)| {
+            let p = tmp.path().join(format!("{name}.jsonl"));
+            rollouts(&p, policy, mode);
+            (*name, p)
+        })
+        .collect();
+    let refs: Vec<(&str, &Path)> = files.iter().map(|(n, p)| (*n, p.as_path())).collect();
+    let out = tmp.path().join("out");
+    let (code, err, _) = eval(&refs, &out);
+    assert_eq!(code, 0, "{err}");
+    let golden = root().join("tests/golden");
+    for name in ["metrics.md", "metrics.png"] {
+        let got = std::fs::read(out.join(name)).unwrap();
+        if std::env::var_os("UPDATE_GOLDEN").is_some() {
+            std::fs::write(golden.join(name), &got).unwrap();
+        }
+        assert!(
+            got == std::fs::read(golden.join(name)).unwrap(),
+            "{name} differs from tests/golden/{name}"
+        );
+    }
+}

@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # Benchmark: `alfred-prep labels` over the whole json_2.1.0 release, side by
-# side with the straightforward Python baseline (bench/labels_baseline.py).
+# side with the straightforward Python baseline (tests/bench/labels_baseline.py).
 # Prints wall time, episodes/s, MB/s and peak RSS of each.
 #
-#   bench/labels.sh [DATA_ROOT]   (default: unpacks ../shared/alfred into /tmp)
+#   tests/bench/labels.sh [DATA_ROOT]   (default: unpacks ../shared/alfred into /tmp)
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 data=${1:-}
 if [ -z "$data" ]; then
   data=/tmp/alfred-bench/json_2.1.0
@@ -31,7 +31,7 @@ measure() {  # name, command...
 }
 echo "data: $data ($episodes episodes, $mb MB), $(nproc) cores"
 for i in 1 2 3; do measure "rust-$i" "$bin" labels -q --data "$data" --out "$out/rust"; done
-measure python python3 bench/labels_baseline.py "$data" "$out/python"
+measure python python3 tests/bench/labels_baseline.py "$data" "$out/python"
 best=$(cat "$out"/rust-*.secs | sort -n | head -1)
 awk -v r="$best" -v p="$(cat "$out/python.secs")" 'BEGIN { printf "speed-up (best Rust run vs Python): %.1fx\n", p / r }'
 rm -rf "$out"
