@@ -2,6 +2,7 @@
 
 pub mod json;
 pub mod layout;
+pub mod object_id;
 pub mod source;
 pub mod task;
 pub mod traj;
