@@ -171,9 +171,92 @@ pub fn focal_px() -> f64 {
     (IMAGE_SIZE / 2.0) / (FOV_DEG / 2.0).to_radians().tan()
 }
 
+/// A camera looking out of an agent pose (SPEC section 2): position and
+/// the right, up and forward unit vectors.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Camera {
+    /// Camera centre in world coordinates.
+    pub pos: [f64; 3],
+    /// Image-right direction.
+    pub right: [f64; 3],
+    /// Image-up direction.
+    pub up: [f64; 3],
+    /// Viewing direction.
+    pub forward: [f64; 3],
+    /// Focal length in pixels.
+    pub f: f64,
+}
+
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+impl Camera {
+    /// The camera of an agent at `(x, z)` with agent height `y_agent`,
+    /// heading `rotation_deg` and horizon `horizon_deg`.
+    pub fn new(x: f64, y_agent: f64, z: f64, rotation_deg: f64, horizon_deg: f64) -> Camera {
+        let (sr, cr) = rotation_deg.to_radians().sin_cos();
+        let (sh, ch) = horizon_deg.to_radians().sin_cos();
+        Camera {
+            pos: [x, y_agent + CAMERA_Y_OFFSET, z],
+            right: [cr, 0.0, -sr],
+            up: [sr * sh, ch, cr * sh],
+            forward: [sr * ch, -sh, cr * ch],
+            f: focal_px(),
+        }
+    }
+
+    /// Camera-frame coordinates (right, up, forward) of a world point.
+    pub fn to_camera(&self, p: [f64; 3]) -> [f64; 3] {
+        let d = [p[0] - self.pos[0], p[1] - self.pos[1], p[2] - self.pos[2]];
+        [dot(d, self.right), dot(d, self.up), dot(d, self.forward)]
+    }
+
+    /// Pixel coordinates (u right, v down, origin top-left) of a point in
+    /// camera coordinates with positive depth.
+    pub fn project_camera(&self, c: [f64; 3]) -> (f64, f64) {
+        (
+            IMAGE_SIZE / 2.0 + self.f * c[0] / c[2],
+            IMAGE_SIZE / 2.0 - self.f * c[1] / c[2],
+        )
+    }
+
+    /// Pixel coordinates of a world point, `None` behind the camera.
+    pub fn project(&self, p: [f64; 3]) -> Option<(f64, f64)> {
+        let c = self.to_camera(p);
+        (c[2] > 1e-9).then(|| self.project_camera(c))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn projection_follows_the_spec_camera() {
+        // Agent at the origin, y 0.9, facing +z, level: a point 2 m ahead at
+        // camera height lands in the image centre.
+        let cam = Camera::new(0.0, 0.9, 0.0, 0.0, 0.0);
+        let (u, v) = cam.project([0.0, 1.575, 2.0]).unwrap();
+        assert!((u - 150.0).abs() < 1e-9 && (v - 150.0).abs() < 1e-9);
+        // 1 m to the right (+x when facing +z) at 2 m: u = 150 + f / 2.
+        let (u, _) = cam.project([1.0, 1.575, 2.0]).unwrap();
+        assert!((u - (150.0 + focal_px() / 2.0)).abs() < 1e-9);
+        // Facing east (90): +x is ahead, +z is to the left.
+        let east = Camera::new(0.0, 0.9, 0.0, 90.0, 0.0);
+        let (u, _) = east.project([2.0, 1.575, 1.0]).unwrap();
+        assert!(u < 150.0);
+        // Looking down 30 degrees, a point below the camera along the view ray is centred.
+        let down = Camera::new(0.0, 0.9, 0.0, 0.0, 30.0);
+        let p = [
+            0.0,
+            1.575 - 30f64.to_radians().sin(),
+            30f64.to_radians().cos(),
+        ];
+        let (u, v) = down.project(p).unwrap();
+        assert!((u - 150.0).abs() < 1e-9 && (v - 150.0).abs() < 1e-9);
+        assert_eq!(cam.project([0.0, 1.575, -1.0]), None);
+    }
 
     #[test]
     fn wrap_is_half_open() {

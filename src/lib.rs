@@ -8,11 +8,14 @@
 
 pub mod alfred;
 pub mod cli;
+pub mod detect;
 pub mod eval;
 pub mod geometry;
 pub mod io;
 pub mod labels;
 pub mod nav;
 pub mod pipeline;
+pub mod render;
 pub mod replay;
+pub mod scene;
 pub mod schema;

@@ -172,6 +172,8 @@ mod tests {
                 .collect(),
             annotations: vec![],
             pddl: None,
+            object_poses: None,
+            interactions: vec![],
         }
     }
 

@@ -18,6 +18,7 @@ struct RawTraj {
     plan: Option<RawPlan>,
     anns: Option<Vec<Annotation>>,
     pddl: Option<PddlParams>,
+    object_poses: Option<Result<Vec<ObjectPose>, String>>,
 }
 
 /// `pddl_params`: the task's target object types (goal-condition checks).
@@ -61,6 +62,80 @@ struct RawHigh {
 struct RawLow {
     high_idx: i64,
     action: String,
+    object_id: Option<String>,
+    receptacle_id: Option<String>,
+    bbox: Option<[i32; 4]>,
+}
+
+/// One entry of `scene.object_poses`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObjectPose {
+    /// `objectName` (`Type_hash`; not unique).
+    pub object_name: String,
+    /// Position in metres.
+    pub position: [f64; 3],
+    /// Rotation in degrees (x, y, z).
+    pub rotation: [f64; 3],
+}
+
+/// The THOR objects a low action names, and ALFRED's stored box of the
+/// target (interaction actions only).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Interaction {
+    /// Index of the low action.
+    pub t: usize,
+    /// `api_action.objectId`.
+    pub object_id: Option<String>,
+    /// `api_action.receptacleObjectId` (PutObject).
+    pub receptacle_id: Option<String>,
+    /// `discrete_action.args.bbox`, inclusive corners `[x1, y1, x2, y2]`.
+    pub bbox: Option<[i32; 4]>,
+}
+
+fn xyz(r: &mut Reader, what: &str) -> json::Result<[f64; 3]> {
+    let mut v = [None; 3];
+    r.object(what, |r, k| {
+        let i = match k {
+            "x" => 0,
+            "y" => 1,
+            "z" => 2,
+            _ => return r.skip(),
+        };
+        v[i] = Some(r.f64(what)?);
+        Ok(())
+    })?;
+    match v {
+        [Some(x), Some(y), Some(z)] => Ok([x, y, z]),
+        _ => Err(missing(&format!("{what}.x/y/z"))),
+    }
+}
+
+fn object_poses(r: &mut Reader) -> json::Result<Vec<ObjectPose>> {
+    let mut out = Vec::new();
+    r.array("scene.object_poses", |r, i| {
+        let (mut name, mut pos, mut rot) = (None, None, None);
+        r.object("scene.object_poses[]", |r, k| {
+            match k {
+                "objectName" => name = Some(r.string("scene.object_poses[].objectName")?),
+                "position" => pos = Some(xyz(r, "scene.object_poses[].position")?),
+                "rotation" => rot = Some(xyz(r, "scene.object_poses[].rotation")?),
+                _ => r.skip()?,
+            }
+            Ok(())
+        })?;
+        let (Some(object_name), Some(position)) = (name, pos) else {
+            return Err(missing(&format!(
+                "scene.object_poses[{i}].objectName or .position"
+            )));
+        };
+        out.push(ObjectPose {
+            object_name,
+            position,
+            rotation: rot.unwrap_or([0.0; 3]),
+        });
+        Ok(())
+    })?;
+    Ok(out)
 }
 
 fn missing(field: &str) -> JsonError {
@@ -101,6 +176,15 @@ fn read_traj(text: &str) -> json::Result<RawTraj> {
             "scene" => r.object("scene", |r, k| {
                 match k {
                     "floor_plan" => t.floor_plan = Some(r.string("scene.floor_plan")?),
+                    "object_poses" => {
+                        // Only the panoramas need it: a bad value is kept as
+                        // an error for them, not a rejection of the episode.
+                        t.object_poses = Some(match object_poses(r) {
+                            Ok(v) => Ok(v),
+                            Err(e @ JsonError::Syntax { .. }) => return Err(e),
+                            Err(JsonError::Type { msg }) => Err(msg),
+                        });
+                    }
                     "init_action" => {
                         let mut ia = RawInit::default();
                         r.object("scene.init_action", |r, k| {
@@ -156,15 +240,61 @@ fn read_traj(text: &str) -> json::Result<RawTraj> {
                             r.array("plan.low_actions", |r, t| {
                                 let mut high_idx = None;
                                 let mut action = None;
+                                let (mut object_id, mut receptacle_id, mut bbox) =
+                                    (None, None, None);
                                 r.object("plan.low_actions[]", |r, k| {
                                     match k {
                                         "high_idx" => {
                                             high_idx = Some(r.i64("plan.low_actions[].high_idx")?)
                                         }
-                                        "discrete_action" => {
-                                            action =
-                                                action_of(r, "plan.low_actions[].discrete_action")?
-                                                    .0
+                                        "discrete_action" => r.object(
+                                            "plan.low_actions[].discrete_action",
+                                            |r, k| {
+                                                match k {
+                                                    "action" => action = Some(r.string(
+                                                        "plan.low_actions[].discrete_action.action",
+                                                    )?),
+                                                    "args" if r.peek()? == Kind::Object => r
+                                                        .object("args", |r, k| {
+                                                            if k == "bbox"
+                                                                && r.peek()? == Kind::Array
+                                                            {
+                                                                let mut b = Vec::with_capacity(4);
+                                                                r.array("bbox", |r, _| {
+                                                                    if r.peek()? == Kind::Number {
+                                                                        b.push(
+                                                                            r.f64("bbox")? as i32
+                                                                        );
+                                                                        Ok(())
+                                                                    } else {
+                                                                        r.skip()
+                                                                    }
+                                                                })?;
+                                                                bbox = <[i32; 4]>::try_from(b).ok();
+                                                                Ok(())
+                                                            } else {
+                                                                r.skip()
+                                                            }
+                                                        })?,
+                                                    _ => r.skip()?,
+                                                }
+                                                Ok(())
+                                            },
+                                        )?,
+                                        "api_action" if r.peek()? == Kind::Object => {
+                                            r.object("api_action", |r, k| {
+                                                match (k, r.peek()?) {
+                                                    ("objectId", Kind::String) => {
+                                                        object_id = Some(r.string("objectId")?)
+                                                    }
+                                                    ("receptacleObjectId", Kind::String) => {
+                                                        receptacle_id =
+                                                            Some(r.string("receptacleObjectId")?)
+                                                    }
+                                                    _ => r.skip()?,
+                                                }
+                                                Ok(())
+                                            })?
                                         }
                                         _ => r.skip()?,
                                     }
@@ -175,7 +305,13 @@ fn read_traj(text: &str) -> json::Result<RawTraj> {
                                         "plan.low_actions[{t}].high_idx or .discrete_action.action"
                                     )));
                                 };
-                                v.push(RawLow { high_idx, action });
+                                v.push(RawLow {
+                                    high_idx,
+                                    action,
+                                    object_id,
+                                    receptacle_id,
+                                    bbox,
+                                });
                                 Ok(())
                             })?;
                             plan.low_actions = Some(v);
@@ -425,6 +561,11 @@ pub struct Episode {
     pub annotations: Vec<Annotation>,
     /// `pddl_params`, when present and well-typed.
     pub pddl: Option<PddlParams>,
+    /// `scene.object_poses`, or what is wrong with it (only the panoramas
+    /// need it, so a bad value does not reject the episode).
+    pub object_poses: Option<Result<Vec<ObjectPose>, String>>,
+    /// The objects named by low actions, with ALFRED's stored boxes.
+    pub interactions: Vec<Interaction>,
 }
 
 /// What a `traj_data.json` holds, once parsed.
@@ -615,7 +756,16 @@ pub fn parse(bytes: &[u8]) -> Result<Parsed, Rejection> {
         subgoals.push(sub);
     }
     let mut low = Vec::with_capacity(low_actions.len());
+    let mut interactions = Vec::new();
     for (t, a) in low_actions.into_iter().enumerate() {
+        if a.object_id.is_some() || a.bbox.is_some() {
+            interactions.push(Interaction {
+                t,
+                object_id: a.object_id.clone(),
+                receptacle_id: a.receptacle_id.clone(),
+                bbox: a.bbox,
+            });
+        }
         let action = Action::from_name(&a.action).ok_or_else(|| {
             Rejection::new(
                 Reason::UnknownAction,
@@ -648,6 +798,8 @@ pub fn parse(bytes: &[u8]) -> Result<Parsed, Rejection> {
         low,
         annotations: anns,
         pddl: raw.pddl,
+        object_poses: raw.object_poses,
+        interactions,
     })))
 }
 

@@ -1,0 +1,35 @@
+//! Detectors: the `Detector` trait and the oracle over the instance buffer.
+
+pub mod oracle;
+
+use crate::render::Frame;
+use crate::scene::Scene;
+
+/// One detected box.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Detection {
+    /// THOR object id.
+    pub object_id: String,
+    /// THOR objectType.
+    pub class: String,
+    /// Inclusive pixel corners.
+    pub x1: i16,
+    /// Top.
+    pub y1: i16,
+    /// Right (inclusive).
+    pub x2: i16,
+    /// Bottom (inclusive).
+    pub y2: i16,
+    /// Visible pixels.
+    pub pixels: i32,
+    /// Confidence.
+    pub score: f32,
+}
+
+/// Something that finds objects in a frame.
+pub trait Detector: Sync {
+    /// The detector's name (recorded in the manifest).
+    fn name(&self) -> &'static str;
+    /// Detections in a deterministic order.
+    fn detect(&self, scene: &Scene, frame: &Frame) -> Vec<Detection>;
+}

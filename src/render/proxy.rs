@@ -1,0 +1,279 @@
+//! The proxy renderer: rasterises the scene's boxes with a z-buffer into
+//! an instance buffer, a depth buffer and a shaded RGB preview. No
+//! simulator: a stand-in for THOR's frames built from what ALFRED records.
+
+use super::{Frame, Renderer, SIZE};
+use crate::geometry::Camera;
+use crate::scene::{Kind, Scene, SceneObject};
+
+/// Near clipping distance in metres.
+const NEAR: f64 = 0.05;
+
+/// The proxy backend.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ProxyRenderer;
+
+/// The 12 triangles of a box, as corner indices (corner bit 0 = +x, 1 = +y, 2 = +z),
+/// with the outward normal axis of their face.
+const FACES: [([usize; 4], usize, f64); 6] = [
+    ([0, 2, 6, 4], 0, -1.0),
+    ([1, 3, 7, 5], 0, 1.0),
+    ([0, 1, 5, 4], 1, -1.0),
+    ([2, 3, 7, 6], 1, 1.0),
+    ([0, 1, 3, 2], 2, -1.0),
+    ([4, 5, 7, 6], 2, 1.0),
+];
+
+fn corners(o: &SceneObject) -> [[f64; 3]; 8] {
+    let (s, c) = o.yaw_deg.to_radians().sin_cos();
+    let mut out = [[0.0; 3]; 8];
+    for (i, p) in out.iter_mut().enumerate() {
+        let lx = if i & 1 != 0 { o.half[0] } else { -o.half[0] };
+        let ly = if i & 2 != 0 { o.half[1] } else { -o.half[1] };
+        let lz = if i & 4 != 0 { o.half[2] } else { -o.half[2] };
+        *p = [
+            o.center[0] + lx * c + lz * s,
+            o.center[1] + ly,
+            o.center[2] - lx * s + lz * c,
+        ];
+    }
+    out
+}
+
+/// A colour per class (stable across runs: FNV-1a of the name).
+pub fn class_color(class: &str) -> [u8; 3] {
+    let mut h: u32 = 0x811c_9dc5;
+    for b in class.bytes() {
+        h ^= b as u32;
+        h = h.wrapping_mul(0x0100_0193);
+    }
+    [
+        64 + (h & 0x7f) as u8 + 32,
+        64 + ((h >> 8) & 0x7f) as u8 + 32,
+        64 + ((h >> 16) & 0x7f) as u8 + 32,
+    ]
+}
+
+struct Target<'a> {
+    instance: &'a mut [u32],
+    depth: &'a mut [f32],
+    rgb: Option<&'a mut [u8]>,
+}
+
+/// Rasterises one triangle given in camera coordinates (all depths >= NEAR).
+fn raster(cam: &Camera, tri: [[f64; 3]; 3], id: u32, color: [u8; 3], t: &mut Target) {
+    let p: Vec<(f64, f64, f64)> = tri
+        .iter()
+        .map(|c| {
+            let (u, v) = cam.project_camera(*c);
+            (u, v, 1.0 / c[2])
+        })
+        .collect();
+    let area = (p[1].0 - p[0].0) * (p[2].1 - p[0].1) - (p[1].1 - p[0].1) * (p[2].0 - p[0].0);
+    if area.abs() < 1e-12 {
+        return;
+    }
+    let n = SIZE as f64;
+    let minx = p
+        .iter()
+        .map(|q| q.0)
+        .fold(f64::INFINITY, f64::min)
+        .floor()
+        .max(0.0);
+    let maxx = p
+        .iter()
+        .map(|q| q.0)
+        .fold(f64::NEG_INFINITY, f64::max)
+        .ceil()
+        .min(n);
+    let miny = p
+        .iter()
+        .map(|q| q.1)
+        .fold(f64::INFINITY, f64::min)
+        .floor()
+        .max(0.0);
+    let maxy = p
+        .iter()
+        .map(|q| q.1)
+        .fold(f64::NEG_INFINITY, f64::max)
+        .ceil()
+        .min(n);
+    if minx >= maxx || miny >= maxy {
+        return;
+    }
+    let inv = 1.0 / area;
+    let edge = |a: (f64, f64, f64), b: (f64, f64, f64), x: f64, y: f64| {
+        (b.0 - a.0) * (y - a.1) - (b.1 - a.1) * (x - a.0)
+    };
+    for py in miny as usize..maxy as usize {
+        let y = py as f64 + 0.5;
+        for px in minx as usize..maxx as usize {
+            let x = px as f64 + 0.5;
+            let w0 = edge(p[1], p[2], x, y) * inv;
+            let w1 = edge(p[2], p[0], x, y) * inv;
+            let w2 = 1.0 - w0 - w1;
+            if w0 < 0.0 || w1 < 0.0 || w2 < 0.0 {
+                continue;
+            }
+            let z = (1.0 / (w0 * p[0].2 + w1 * p[1].2 + w2 * p[2].2)) as f32;
+            let i = py * SIZE + px;
+            if z < t.depth[i] {
+                t.depth[i] = z;
+                t.instance[i] = id;
+                if let Some(rgb) = t.rgb.as_deref_mut() {
+                    rgb[3 * i..3 * i + 3].copy_from_slice(&color);
+                }
+            }
+        }
+    }
+}
+
+/// Clips a polygon (camera coordinates) to depth >= NEAR.
+fn clip_near(poly: &[[f64; 3]]) -> Vec<[f64; 3]> {
+    let mut out = Vec::with_capacity(poly.len() + 2);
+    for i in 0..poly.len() {
+        let a = poly[i];
+        let b = poly[(i + 1) % poly.len()];
+        let (ina, inb) = (a[2] >= NEAR, b[2] >= NEAR);
+        if ina {
+            out.push(a);
+        }
+        if ina != inb {
+            let s = (NEAR - a[2]) / (b[2] - a[2]);
+            out.push([a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]), NEAR]);
+        }
+    }
+    out
+}
+
+impl Renderer for ProxyRenderer {
+    fn name(&self) -> &'static str {
+        "proxy"
+    }
+
+    fn render(&self, scene: &Scene, cam: &Camera, rgb: bool) -> Frame {
+        let mut instance = vec![0u32; SIZE * SIZE];
+        let mut depth = vec![f32::INFINITY; SIZE * SIZE];
+        let mut rgb_buf = rgb.then(|| vec![0u8; SIZE * SIZE * 3]);
+        let mut t = Target {
+            instance: &mut instance,
+            depth: &mut depth,
+            rgb: rgb_buf.as_deref_mut(),
+        };
+        let light = [0.35, 0.85, 0.4];
+        for (k, o) in scene.objects.iter().enumerate() {
+            let world = corners(o);
+            let cc: Vec<[f64; 3]> = world.iter().map(|p| cam.to_camera(*p)).collect();
+            if cc.iter().all(|c| c[2] < NEAR) {
+                continue;
+            }
+            // Quick reject: every corner beyond the same image side.
+            let f = cam.f;
+            let half = SIZE as f64 / 2.0;
+            let outside =
+                |test: &dyn Fn(&[f64; 3]) -> bool| cc.iter().all(|c| c[2] >= NEAR && test(c));
+            if outside(&|c| f * c[0] / c[2] < -half)
+                || outside(&|c| f * c[0] / c[2] > half)
+                || outside(&|c| f * c[1] / c[2] < -half)
+                || outside(&|c| f * c[1] / c[2] > half)
+            {
+                continue;
+            }
+            let base = match o.kind {
+                Kind::Structure if o.class == "Floor" => [150, 140, 125],
+                Kind::Structure => [200, 200, 205],
+                Kind::Object => class_color(&o.class),
+            };
+            for (quad, axis, sign) in FACES {
+                let color = if rgb {
+                    let (s, c) = o.yaw_deg.to_radians().sin_cos();
+                    let local = match axis {
+                        0 => [c, 0.0, -s],
+                        1 => [0.0, 1.0, 0.0],
+                        _ => [s, 0.0, c],
+                    };
+                    let ndl = (sign
+                        * (local[0] * light[0] + local[1] * light[1] + local[2] * light[2]))
+                        .abs();
+                    let k = 0.45 + 0.55 * ndl;
+                    [
+                        (base[0] as f64 * k) as u8,
+                        (base[1] as f64 * k) as u8,
+                        (base[2] as f64 * k) as u8,
+                    ]
+                } else {
+                    base
+                };
+                let poly = clip_near(&[cc[quad[0]], cc[quad[1]], cc[quad[2]], cc[quad[3]]]);
+                for i in 1..poly.len().saturating_sub(1) {
+                    raster(
+                        cam,
+                        [poly[0], poly[i], poly[i + 1]],
+                        k as u32 + 1,
+                        color,
+                        &mut t,
+                    );
+                }
+            }
+        }
+        Frame {
+            instance,
+            depth,
+            rgb: rgb_buf,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cube(center: [f64; 3], half: f64) -> SceneObject {
+        SceneObject {
+            id: "Box|+00.00|+00.00|+02.00".into(),
+            class: "Box".into(),
+            center,
+            half: [half; 3],
+            yaw_deg: 0.0,
+            kind: Kind::Object,
+        }
+    }
+
+    #[test]
+    fn a_cube_ahead_covers_its_projection() {
+        // A 0.5 m cube 2 m ahead at camera height: its front face at z = 1.75
+        // spans f * 0.25 / 1.75 = 37.1 px each side of the centre.
+        let scene = Scene {
+            objects: vec![cube([0.0, 1.575, 2.0], 0.25)],
+        };
+        let cam = Camera::new(0.0, 0.9, 0.0, 0.0, 0.0);
+        let fr = ProxyRenderer.render(&scene, &cam, true);
+        let covered: Vec<usize> = (0..SIZE * SIZE).filter(|&i| fr.instance[i] == 1).collect();
+        let xs: Vec<usize> = covered.iter().map(|i| i % SIZE).collect();
+        let (x1, x2) = (*xs.iter().min().unwrap(), *xs.iter().max().unwrap());
+        let half = cam.f * 0.25 / 1.75;
+        assert!((x1 as f64 - (150.0 - half)).abs() <= 1.0, "{x1}");
+        assert!((x2 as f64 + 1.0 - (150.0 + half)).abs() <= 1.0, "{x2}");
+        assert!((fr.depth[150 * SIZE + 150] - 1.75).abs() < 1e-4);
+        assert!(fr.rgb.unwrap()[3 * (150 * SIZE + 150)] > 0);
+    }
+
+    #[test]
+    fn nearer_boxes_win_and_behind_is_empty() {
+        let scene = Scene {
+            objects: vec![cube([0.0, 1.575, 3.0], 0.25), cube([0.0, 1.575, 2.0], 0.1)],
+        };
+        let cam = Camera::new(0.0, 0.9, 0.0, 0.0, 0.0);
+        let fr = ProxyRenderer.render(&scene, &cam, false);
+        assert_eq!(fr.instance[150 * SIZE + 150], 2);
+        let back = Camera::new(0.0, 0.9, 0.0, 180.0, 0.0);
+        let fr = ProxyRenderer.render(&scene, &back, false);
+        assert!(fr.instance.iter().all(|&i| i == 0));
+        // Standing inside a box: the near-plane clip keeps the far faces.
+        let inside = Scene {
+            objects: vec![cube([0.0, 1.575, 0.0], 1.0)],
+        };
+        let fr = ProxyRenderer.render(&inside, &cam, false);
+        assert_eq!(fr.instance[150 * SIZE + 150], 1);
+    }
+}
