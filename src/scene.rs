@@ -35,6 +35,10 @@ pub struct SceneObject {
     pub yaw_deg: f64,
     /// Object or structure.
     pub kind: Kind,
+    /// Index of the receptacle box that contains this object's centre, if
+    /// any: the object is drawn over it (ALFRED's interaction frames see
+    /// inside opened receptacles).
+    pub container: Option<usize>,
 }
 
 /// The objects of one episode's scene. Instance id = index + 1.
@@ -96,8 +100,9 @@ pub fn assemble(
         };
         let class = class_of(id);
         let size = sizes.size(&class);
-        // THOR positions are object centres for most types; keep the box above the floor.
-        let cy = y.max(floor_y + size[1] / 2.0);
+        // THOR positions are pivots: the fitted offset puts the box centre
+        // where ALFRED's boxes say it is; never below the floor.
+        let cy = (y + sizes.offset(&class)).max(floor_y + size[1] / 2.0);
         objects.push(SceneObject {
             id: id.to_string(),
             class,
@@ -105,11 +110,13 @@ pub fn assemble(
             half: [size[0] / 2.0, size[1] / 2.0, size[2] / 2.0],
             yaw_deg: yaw,
             kind: Kind::Object,
+            container: None,
         });
     };
     for id in receptacles {
         add_id(id, 0.0, &mut objects);
     }
+    let n_receptacles = objects.len();
     match &ep.object_poses {
         Some(Ok(poses)) => {
             for p in poses {
@@ -126,6 +133,18 @@ pub fn assemble(
             add_id(id, 0.0, &mut objects);
         }
     }
+    // The smallest receptacle box holding each other object's centre.
+    for k in n_receptacles..objects.len() {
+        let c = objects[k].center;
+        let inside = |r: &SceneObject| (0..3).all(|a| (c[a] - r.center[a]).abs() <= r.half[a]);
+        objects[k].container =
+            (0..n_receptacles)
+                .filter(|&r| inside(&objects[r]))
+                .min_by(|&a, &b| {
+                    let vol = |o: &SceneObject| o.half[0] * o.half[1] * o.half[2];
+                    vol(&objects[a]).total_cmp(&vol(&objects[b]))
+                });
+    }
     // Floor: one slab under the reachable area's box (plus a margin).
     let (minx, minz, maxx, maxz) = layout.bbox;
     let (x0, x1) = ((minx as f64 - 2.0) * GRID, (maxx as f64 + 2.0) * GRID);
@@ -137,6 +156,7 @@ pub fn assemble(
         half: [(x1 - x0) / 2.0, 0.01, (z1 - z0) / 2.0],
         yaw_deg: 0.0,
         kind: Kind::Structure,
+        container: None,
     });
     // Walls: four thin slabs around the floor (the reachable area's box plus
     // a margin), so views that look past every object see a room, not a void.
@@ -150,6 +170,7 @@ pub fn assemble(
         half: [half_x, WALL_HEIGHT / 2.0, half_z],
         yaw_deg: 0.0,
         kind: Kind::Structure,
+        container: None,
     };
     objects.push(wall([cx, z0 - t], hx + 2.0 * t, t));
     objects.push(wall([cx, z1 + t], hx + 2.0 * t, t));
@@ -170,5 +191,42 @@ mod tests {
             class_of("Apple|+00.00|+00.89|-01.44|AppleSliced_3"),
             "AppleSliced"
         );
+    }
+}
+
+/// A floor plan's layout and receptacle ids.
+pub type FloorPlanData = (Layout, Vec<String>);
+
+/// Floor plans loaded on first use and shared between worker threads.
+pub struct FloorPlans {
+    dir: std::path::PathBuf,
+    cache: std::sync::Mutex<
+        std::collections::HashMap<String, std::sync::Arc<Result<FloorPlanData, String>>>,
+    >,
+}
+
+impl FloorPlans {
+    /// A cache over a layouts folder.
+    pub fn new(dir: &Path) -> Self {
+        FloorPlans {
+            dir: dir.to_path_buf(),
+            cache: Default::default(),
+        }
+    }
+
+    /// The floor plan's data, or why it cannot be used.
+    pub fn get(&self, floor_plan: &str) -> std::sync::Arc<Result<FloorPlanData, String>> {
+        if let Some(v) = self.cache.lock().expect("cache lock").get(floor_plan) {
+            return v.clone();
+        }
+        let loaded = Layout::load(&self.dir, floor_plan)
+            .map_err(|e| e.to_string())
+            .and_then(|l| load_openable(&self.dir, floor_plan).map(|o| (l, o)));
+        let v = std::sync::Arc::new(loaded);
+        self.cache
+            .lock()
+            .expect("cache lock")
+            .insert(floor_plan.to_string(), v.clone());
+        v
     }
 }

@@ -153,6 +153,14 @@ pub fn read_episode(r: &EpisodeRef) -> Result<Parsed, Rejection> {
     })?
 }
 
+/// Reads and parses one episode file with its scene objects and boxes.
+pub fn read_episode_full(r: &EpisodeRef) -> Result<Parsed, Rejection> {
+    with_file_bytes(&r.path, traj::parse_full).map_err(|e| Rejection {
+        reason: Reason::Unreadable,
+        detail: e.to_string(),
+    })?
+}
+
 /// Maps `f` over `items` in parallel on `jobs` threads and hands the results
 /// to `sink` in input order, a bounded batch at a time, so memory stays
 /// bounded and the output order never depends on the thread count.

@@ -166,7 +166,7 @@ fn action_of(r: &mut Reader, what: &str) -> json::Result<(Option<String>, Option
     Ok((action, location))
 }
 
-fn read_traj(text: &str) -> json::Result<RawTraj> {
+fn read_traj(text: &str, full: bool) -> json::Result<RawTraj> {
     let mut r = Reader::new(text);
     let mut t = RawTraj::default();
     r.object("traj_data", |r, k| {
@@ -176,7 +176,7 @@ fn read_traj(text: &str) -> json::Result<RawTraj> {
             "scene" => r.object("scene", |r, k| {
                 match k {
                     "floor_plan" => t.floor_plan = Some(r.string("scene.floor_plan")?),
-                    "object_poses" => {
+                    "object_poses" if full => {
                         // Only the panoramas need it: a bad value is kept as
                         // an error for them, not a rejection of the episode.
                         t.object_poses = Some(match object_poses(r) {
@@ -254,8 +254,8 @@ fn read_traj(text: &str) -> json::Result<RawTraj> {
                                                     "action" => action = Some(r.string(
                                                         "plan.low_actions[].discrete_action.action",
                                                     )?),
-                                                    "args" if r.peek()? == Kind::Object => r
-                                                        .object("args", |r, k| {
+                                                    "args" if full && r.peek()? == Kind::Object => {
+                                                        r.object("args", |r, k| {
                                                             if k == "bbox"
                                                                 && r.peek()? == Kind::Array
                                                             {
@@ -275,14 +275,15 @@ fn read_traj(text: &str) -> json::Result<RawTraj> {
                                                             } else {
                                                                 r.skip()
                                                             }
-                                                        })?,
+                                                        })?
+                                                    }
                                                     _ => r.skip()?,
                                                 }
                                                 Ok(())
                                             },
                                         )?,
-                                        "api_action" if r.peek()? == Kind::Object => {
-                                            r.object("api_action", |r, k| {
+                                        "api_action" if full && r.peek()? == Kind::Object => r
+                                            .object("api_action", |r, k| {
                                                 match (k, r.peek()?) {
                                                     ("objectId", Kind::String) => {
                                                         object_id = Some(r.string("objectId")?)
@@ -294,8 +295,7 @@ fn read_traj(text: &str) -> json::Result<RawTraj> {
                                                     _ => r.skip()?,
                                                 }
                                                 Ok(())
-                                            })?
-                                        }
+                                            })?,
                                         _ => r.skip()?,
                                     }
                                     Ok(())
@@ -661,15 +661,27 @@ fn bad_field(e: JsonError, text: &str) -> Rejection {
     json_rejection(e, text)
 }
 
-/// Parses and validates the bytes of one `traj_data.json`.
+/// Parses and validates the bytes of one `traj_data.json`, reading what
+/// the labels and the evaluation need (not the scene's objects: see
+/// [`parse_full`]).
 pub fn parse(bytes: &[u8]) -> Result<Parsed, Rejection> {
+    parse_with(bytes, false)
+}
+
+/// Like [`parse`], and also reads `scene.object_poses` and the objects and
+/// boxes of the interaction actions (for the panoramas and calibration).
+pub fn parse_full(bytes: &[u8]) -> Result<Parsed, Rejection> {
+    parse_with(bytes, true)
+}
+
+fn parse_with(bytes: &[u8], full: bool) -> Result<Parsed, Rejection> {
     let text = std::str::from_utf8(bytes).map_err(|e| {
         Rejection::new(
             Reason::InvalidUtf8,
             format!("invalid UTF-8 at byte {}", e.valid_up_to()),
         )
     })?;
-    let raw = read_traj(text).map_err(|e| json_rejection(e, text))?;
+    let raw = read_traj(text, full).map_err(|e| json_rejection(e, text))?;
     let field = |v: Option<String>, name: &str| need(v, name).map_err(|e| bad_field(e, text));
     let task_id = field(raw.task_id, "task_id")?;
     if !valid_task_id(&task_id) {
@@ -920,6 +932,41 @@ mod tests {
             .replace("\"task_id\": \"trial_1\"", "\"task_id\": 5")
             .replace("\"do it\"}]}}", "\"do it\"}]}");
         assert_eq!(reason(&broken), Reason::InvalidJson);
+    }
+
+    #[test]
+    fn full_parse_reads_scene_objects_and_boxes() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(
+            "fixtures/alfred/valid_seen/pick_and_place_simple-SprayBottle-None-Toilet-418/trial_T20190906_190942_706186/traj_data.json",
+        );
+        let bytes = std::fs::read(path).unwrap();
+        let Parsed::Episode(lite) = parse(&bytes).unwrap() else {
+            panic!()
+        };
+        assert!(lite.object_poses.is_none() && lite.interactions.is_empty());
+        let Parsed::Episode(e) = parse_full(&bytes).unwrap() else {
+            panic!()
+        };
+        let poses = e.object_poses.as_ref().unwrap().as_ref().unwrap();
+        assert!(!poses.is_empty());
+        let pick = e
+            .interactions
+            .iter()
+            .find(|i| e.low[i.t].action == Action::PickupObject)
+            .unwrap();
+        assert!(pick
+            .object_id
+            .as_deref()
+            .unwrap()
+            .starts_with("SprayBottle|"));
+        let [x1, y1, x2, y2] = pick.bbox.unwrap();
+        assert!(x1 <= x2 && y1 <= y2);
+        let put = e
+            .interactions
+            .iter()
+            .find(|i| e.low[i.t].action == Action::PutObject)
+            .unwrap();
+        assert!(put.receptacle_id.as_deref().unwrap().starts_with("Toilet|"));
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! Command-line arguments: one clap struct per subcommand, turned into a
 //! validated stage config. Stage code never sees clap types.
 
+pub mod calibrate;
 pub mod eval;
 pub mod labels;
 pub mod schema;
@@ -25,6 +26,7 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     Labels(labels::LabelsArgs),
+    Calibrate(calibrate::CalibrateArgs),
     Eval(eval::EvalArgs),
     Rollouts(eval::RolloutsArgs),
     Schema(schema::SchemaArgs),
@@ -42,6 +44,7 @@ pub fn main() -> ExitCode {
     };
     let result = match cli.command {
         Command::Labels(a) => labels::run(a),
+        Command::Calibrate(a) => calibrate::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Rollouts(a) => eval::run_rollouts_cmd(a),
         Command::Schema(a) => schema::run(a),

@@ -2,6 +2,8 @@
 //! the granular (per annotation and subgoal) instruction examples. Pure:
 //! values in, Arrow record batches out.
 
+pub mod tokens;
+
 use std::sync::Arc;
 
 use arrow::array::{

@@ -1,6 +1,7 @@
 //! Stage runners: each turns a validated config into outputs under `OUT`
 //! and a run report.
 
+pub mod calibrate;
 pub mod eval;
 pub mod labels;
 pub mod progress;

@@ -1,6 +1,7 @@
 //! Renderers: the `Renderer` trait and its backends. The stages do not know
 //! which backend runs.
 
+pub mod calibrate;
 pub mod proxy;
 pub mod sizes;
 

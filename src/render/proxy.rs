@@ -60,8 +60,10 @@ struct Target<'a> {
     rgb: Option<&'a mut [u8]>,
 }
 
-/// Rasterises one triangle given in camera coordinates (all depths >= NEAR).
-fn raster(cam: &Camera, tri: [[f64; 3]; 3], id: u32, color: [u8; 3], t: &mut Target) {
+/// Rasterises one triangle given in camera coordinates (all depths >= NEAR);
+/// pixels of `over` (the object's container, an instance id) are
+/// overwritten whatever their depth.
+fn raster(cam: &Camera, tri: [[f64; 3]; 3], id: u32, over: u32, color: [u8; 3], t: &mut Target) {
     let p: Vec<(f64, f64, f64)> = tri
         .iter()
         .map(|c| {
@@ -117,7 +119,7 @@ fn raster(cam: &Camera, tri: [[f64; 3]; 3], id: u32, color: [u8; 3], t: &mut Tar
             }
             let z = (1.0 / (w0 * p[0].2 + w1 * p[1].2 + w2 * p[2].2)) as f32;
             let i = py * SIZE + px;
-            if z < t.depth[i] {
+            if z < t.depth[i] || (over != 0 && t.instance[i] == over) {
                 t.depth[i] = z;
                 t.instance[i] = id;
                 if let Some(rgb) = t.rgb.as_deref_mut() {
@@ -205,11 +207,13 @@ impl Renderer for ProxyRenderer {
                     base
                 };
                 let poly = clip_near(&[cc[quad[0]], cc[quad[1]], cc[quad[2]], cc[quad[3]]]);
+                let over = o.container.map_or(0, |c| c as u32 + 1);
                 for i in 1..poly.len().saturating_sub(1) {
                     raster(
                         cam,
                         [poly[0], poly[i], poly[i + 1]],
                         k as u32 + 1,
+                        over,
                         color,
                         &mut t,
                     );
@@ -236,6 +240,7 @@ mod tests {
             half: [half; 3],
             yaw_deg: 0.0,
             kind: Kind::Object,
+            container: None,
         }
     }
 

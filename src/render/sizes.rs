@@ -20,6 +20,10 @@ pub struct SizeTable {
     pub default: [f64; 3],
     /// Per class: `[w, h, d]` in metres.
     pub classes: BTreeMap<String, [f64; 3]>,
+    /// Per class: height of the box centre above the position in the
+    /// object id (THOR positions are pivots, often at the bottom).
+    #[serde(default)]
+    pub offsets: BTreeMap<String, f64>,
 }
 
 impl SizeTable {
@@ -31,6 +35,11 @@ impl SizeTable {
     /// The size of a class.
     pub fn size(&self, class: &str) -> [f64; 3] {
         self.classes.get(class).copied().unwrap_or(self.default)
+    }
+
+    /// The box centre's height above the id position.
+    pub fn offset(&self, class: &str) -> f64 {
+        self.offsets.get(class).copied().unwrap_or(0.0)
     }
 }
 

@@ -1,0 +1,63 @@
+//! `alfred-prep calibrate`.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+
+use crate::pipeline::calibrate::{run as run_stage, CalibrateConfig};
+
+/// Fit the proxy renderer's box sizes from ALFRED's interaction boxes.
+///
+/// Every interaction action stores THOR's box of its target at a known pose,
+/// and the target's position is in its object id: pixel size x depth / f is
+/// a metric size. Writes the median per class as a size table (the committed
+/// one is src/render/sizes.json). With --report, measures the proxy's
+/// fidelity against THOR's boxes on a held-out split and prints it.
+#[derive(Debug, Args)]
+pub struct CalibrateArgs {
+    /// json_2.1.0 root.
+    #[arg(long, default_value = "fixtures/alfred")]
+    data: PathBuf,
+    /// Layouts folder.
+    #[arg(long, default_value = "fixtures/layouts")]
+    layouts: PathBuf,
+    /// Output size table (JSON).
+    #[arg(long)]
+    out: PathBuf,
+    /// Comma-separated splits to fit on.
+    #[arg(long, default_value = "train")]
+    fit_splits: String,
+    /// Measure fidelity (centre inside, median IoU) on this split.
+    #[arg(long, num_args = 0..=1, default_missing_value = "valid_unseen")]
+    report: Option<String>,
+    /// Also write the fidelity report (Markdown) to this file.
+    #[arg(long)]
+    report_out: Option<PathBuf>,
+    /// Worker threads [default: all cores].
+    #[arg(long)]
+    jobs: Option<usize>,
+}
+
+/// Runs `calibrate`.
+pub fn run(a: CalibrateArgs) -> anyhow::Result<u8> {
+    let cfg = CalibrateConfig {
+        data: a.data,
+        layouts: a.layouts,
+        fit_splits: super::comma_list(&a.fit_splits),
+        out: a.out,
+        report_split: a.report,
+        report_out: a.report_out,
+        jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
+    };
+    let (table, report) = run_stage(&cfg).context("calibrate")?;
+    eprintln!(
+        "calibrate: {} classes fitted, written to {}",
+        table.classes.len(),
+        cfg.out.display()
+    );
+    if let Some(md) = report {
+        println!("{md}");
+    }
+    Ok(0)
+}

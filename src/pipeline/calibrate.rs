@@ -1,0 +1,106 @@
+//! The `calibrate` stage: fits the proxy's size table from one set of
+//! splits and measures the proxy's fidelity on another.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use crate::alfred::source::{list_episodes, ordered_map, read_episode_full};
+use crate::alfred::traj::Parsed;
+use crate::detect::oracle::OracleDetector;
+use crate::io::write_atomic;
+use crate::pipeline::labels::StageError;
+use crate::render::calibrate::{
+    fidelity_markdown, fidelity_samples, fit, size_samples, ClassSamples, FidelitySample,
+};
+use crate::render::proxy::ProxyRenderer;
+use crate::render::sizes::SizeTable;
+use crate::scene::{assemble, FloorPlans};
+
+/// A validated `calibrate` configuration.
+#[derive(Debug, Clone)]
+pub struct CalibrateConfig {
+    /// json_2.1.0 root.
+    pub data: PathBuf,
+    /// Layouts folder.
+    pub layouts: PathBuf,
+    /// Splits the sizes are fitted on.
+    pub fit_splits: Vec<String>,
+    /// Where the table goes.
+    pub out: PathBuf,
+    /// Measure fidelity on this split (held out from fitting).
+    pub report_split: Option<String>,
+    /// Write the report here too.
+    pub report_out: Option<PathBuf>,
+    /// Worker threads.
+    pub jobs: usize,
+}
+
+/// Fits the table; returns it and, when asked, the fidelity report.
+pub fn run(cfg: &CalibrateConfig) -> Result<(SizeTable, Option<String>), StageError> {
+    let refs = list_episodes(&cfg.data, Some(&cfg.fit_splits))?;
+    let mut samples: BTreeMap<String, ClassSamples> = BTreeMap::new();
+    ordered_map(
+        &refs,
+        cfg.jobs,
+        |r| {
+            let mut s = BTreeMap::new();
+            if let Ok(Parsed::Episode(ep)) = read_episode_full(r) {
+                size_samples(&ep, &mut s);
+            }
+            s
+        },
+        |s| -> Result<(), StageError> {
+            for (class, c) in s {
+                let e = samples.entry(class).or_default();
+                e.w.extend(c.w);
+                e.h.extend(c.h);
+                e.w_cut.extend(c.w_cut);
+                e.h_cut.extend(c.h_cut);
+                e.dy.extend(c.dy);
+            }
+            Ok(())
+        },
+    )?;
+    let source = format!(
+        "alfred-prep calibrate {}: median interaction-box size per class over {} ({} episodes)",
+        env!("CARGO_PKG_VERSION"),
+        cfg.fit_splits.join(","),
+        refs.len()
+    );
+    let table = fit(samples, 3, source);
+    let mut text = serde_json::to_string_pretty(&table).expect("JSON serialises");
+    text.push('\n');
+    write_atomic(&cfg.out, text.as_bytes())?;
+    let Some(split) = &cfg.report_split else {
+        return Ok((table, None));
+    };
+    let refs = list_episodes(&cfg.data, Some(std::slice::from_ref(split)))?;
+    let plans = FloorPlans::new(&cfg.layouts);
+    let mut all: Vec<FidelitySample> = Vec::new();
+    ordered_map(
+        &refs,
+        cfg.jobs,
+        |r| {
+            let Ok(Parsed::Episode(ep)) = read_episode_full(r) else {
+                return Vec::new();
+            };
+            let fp = plans.get(&ep.floor_plan);
+            let Ok((layout, receptacles)) = fp.as_ref() else {
+                return Vec::new();
+            };
+            match assemble(&ep, receptacles, layout, &table) {
+                Ok(scene) => fidelity_samples(&ep, &scene, &ProxyRenderer, &OracleDetector),
+                Err(_) => Vec::new(),
+            }
+        },
+        |v| -> Result<(), StageError> {
+            all.extend(v);
+            Ok(())
+        },
+    )?;
+    let md = fidelity_markdown(&all, split);
+    if let Some(p) = &cfg.report_out {
+        write_atomic(p, md.as_bytes())?;
+    }
+    Ok((table, Some(md)))
+}
