@@ -81,6 +81,43 @@ pub fn episodes() -> SchemaRef {
     ])
 }
 
+/// The struct of one detection in `panoramas.detections`.
+pub fn detection_fields() -> arrow::datatypes::Fields {
+    let i16f = |n: &str| Field::new(n, DataType::Int16, false);
+    arrow::datatypes::Fields::from(vec![
+        utf8("object_id"),
+        utf8("class"),
+        i16f("x1"),
+        i16f("y1"),
+        i16f("x2"),
+        i16f("y2"),
+        int32("pixels"),
+        Field::new("score", DataType::Float32, false),
+    ])
+}
+
+/// The list item field of `panoramas.detections`.
+pub fn detection_item() -> Arc<Field> {
+    Arc::new(Field::new(
+        "item",
+        DataType::Struct(detection_fields()),
+        false,
+    ))
+}
+
+/// `panoramas`: one row per (step, view) with the view's detections.
+pub fn panoramas() -> SchemaRef {
+    with_version(vec![
+        utf8("split"),
+        utf8("task_id"),
+        int32("t"),
+        Field::new("view", DataType::Int8, false),
+        int32("view_rotation"),
+        int32("horizon"),
+        Field::new("detections", DataType::List(detection_item()), false),
+    ])
+}
+
 /// `per_unit`: one row per evaluated rollout unit with its scores.
 pub fn per_unit() -> SchemaRef {
     let nullable = |n: &str, t: DataType| Field::new(n, t, true);

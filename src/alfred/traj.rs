@@ -413,6 +413,8 @@ pub enum Reason {
     BadTaskId,
     /// An earlier episode (in path order) has the same `task_id`.
     DuplicateTaskId,
+    /// The floor plan's layout or receptacle file is missing or broken.
+    BadLayout,
     /// Expected skip: no expert plan (test splits).
     NoPlan,
     /// Expected skip: outside the `--task` filter.
@@ -434,6 +436,7 @@ impl Reason {
             Reason::BadHorizon => "bad_horizon",
             Reason::BadTaskId => "bad_task_id",
             Reason::DuplicateTaskId => "duplicate_task_id",
+            Reason::BadLayout => "bad_layout",
             Reason::NoPlan => "no_plan",
             Reason::TaskFilter => "task_filter",
         }

@@ -4,6 +4,7 @@
 pub mod calibrate;
 pub mod eval;
 pub mod labels;
+pub mod panoramas;
 pub mod schema;
 
 use std::process::ExitCode;
@@ -26,6 +27,7 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     Labels(labels::LabelsArgs),
+    Panoramas(panoramas::PanoramasArgs),
     Calibrate(calibrate::CalibrateArgs),
     Eval(eval::EvalArgs),
     Rollouts(eval::RolloutsArgs),
@@ -44,6 +46,7 @@ pub fn main() -> ExitCode {
     };
     let result = match cli.command {
         Command::Labels(a) => labels::run(a),
+        Command::Panoramas(a) => panoramas::run(a),
         Command::Calibrate(a) => calibrate::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Rollouts(a) => eval::run_rollouts_cmd(a),

@@ -21,17 +21,25 @@ impl Detector for OracleDetector {
         // (x1, y1, x2, y2, pixels) per instance.
         let mut acc: Vec<(usize, usize, usize, usize, i32)> =
             vec![(usize::MAX, usize::MAX, 0, 0, 0); scene.objects.len() + 1];
-        for (i, &id) in frame.instance.iter().enumerate() {
-            if id == 0 {
-                continue;
+        // Runs of one instance along each row update the box once.
+        for (y, row) in frame.instance.chunks_exact(SIZE).enumerate() {
+            let mut x = 0;
+            while x < SIZE {
+                let id = row[x];
+                let start = x;
+                while x < SIZE && row[x] == id {
+                    x += 1;
+                }
+                if id == 0 {
+                    continue;
+                }
+                let a = &mut acc[id as usize];
+                a.0 = a.0.min(start);
+                a.1 = a.1.min(y);
+                a.2 = a.2.max(x - 1);
+                a.3 = a.3.max(y);
+                a.4 += (x - start) as i32;
             }
-            let (x, y) = (i % SIZE, i / SIZE);
-            let a = &mut acc[id as usize];
-            a.0 = a.0.min(x);
-            a.1 = a.1.min(y);
-            a.2 = a.2.max(x);
-            a.3 = a.3.max(y);
-            a.4 += 1;
         }
         acc.iter()
             .enumerate()

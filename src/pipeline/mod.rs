@@ -4,6 +4,7 @@
 pub mod calibrate;
 pub mod eval;
 pub mod labels;
+pub mod panoramas;
 pub mod progress;
 pub mod report;
 pub mod rollouts;

@@ -56,38 +56,27 @@ pub fn class_color(class: &str) -> [u8; 3] {
 
 struct Target<'a> {
     instance: &'a mut [u32],
-    depth: &'a mut [f32],
+    /// 1 / depth (0 = nothing): nearer is larger, and no division per pixel.
+    inv_depth: &'a mut [f32],
     rgb: Option<&'a mut [u8]>,
 }
 
 /// Rasterises one triangle given in camera coordinates (all depths >= NEAR);
 /// pixels of `over` (the object's container, an instance id) are
-/// overwritten whatever their depth.
+/// overwritten whatever their depth. Each row visits only the pixel
+/// centres inside the triangle (the span where all three edge functions
+/// are non-negative), so cost follows covered pixels, not the bounding box.
 fn raster(cam: &Camera, tri: [[f64; 3]; 3], id: u32, over: u32, color: [u8; 3], t: &mut Target) {
-    let p: Vec<(f64, f64, f64)> = tri
-        .iter()
-        .map(|c| {
-            let (u, v) = cam.project_camera(*c);
-            (u, v, 1.0 / c[2])
-        })
-        .collect();
+    let mut p = [(0.0, 0.0, 0.0); 3];
+    for (q, c) in p.iter_mut().zip(&tri) {
+        let (u, v) = cam.project_camera(*c);
+        *q = (u, v, 1.0 / c[2]);
+    }
     let area = (p[1].0 - p[0].0) * (p[2].1 - p[0].1) - (p[1].1 - p[0].1) * (p[2].0 - p[0].0);
     if area.abs() < 1e-12 {
         return;
     }
     let n = SIZE as f64;
-    let minx = p
-        .iter()
-        .map(|q| q.0)
-        .fold(f64::INFINITY, f64::min)
-        .floor()
-        .max(0.0);
-    let maxx = p
-        .iter()
-        .map(|q| q.0)
-        .fold(f64::NEG_INFINITY, f64::max)
-        .ceil()
-        .min(n);
     let miny = p
         .iter()
         .map(|q| q.1)
@@ -100,27 +89,54 @@ fn raster(cam: &Camera, tri: [[f64; 3]; 3], id: u32, over: u32, color: [u8; 3], 
         .fold(f64::NEG_INFINITY, f64::max)
         .ceil()
         .min(n);
-    if minx >= maxx || miny >= maxy {
+    if miny >= maxy {
         return;
     }
     let inv = 1.0 / area;
-    let edge = |a: (f64, f64, f64), b: (f64, f64, f64), x: f64, y: f64| {
-        (b.0 - a.0) * (y - a.1) - (b.1 - a.1) * (x - a.0)
+    // Normalised edge functions w_k(x, y) = a_k x + b_k y + c_k (w0 + w1 + w2 = 1).
+    let edge = |a: (f64, f64, f64), b: (f64, f64, f64)| {
+        let ea = -(b.1 - a.1) * inv;
+        let eb = (b.0 - a.0) * inv;
+        let ec = ((b.1 - a.1) * a.0 - (b.0 - a.0) * a.1) * inv;
+        (ea, eb, ec)
     };
+    let e = [edge(p[1], p[2]), edge(p[2], p[0]), edge(p[0], p[1])];
     for py in miny as usize..maxy as usize {
         let y = py as f64 + 0.5;
-        for px in minx as usize..maxx as usize {
-            let x = px as f64 + 0.5;
-            let w0 = edge(p[1], p[2], x, y) * inv;
-            let w1 = edge(p[2], p[0], x, y) * inv;
-            let w2 = 1.0 - w0 - w1;
-            if w0 < 0.0 || w1 < 0.0 || w2 < 0.0 {
-                continue;
+        // The x-interval of pixel centres where every w_k >= 0.
+        let (mut lo, mut hi) = (0.5f64, n - 0.5);
+        for &(a, b, c) in &e {
+            let r = b * y + c;
+            if a > 0.0 {
+                lo = lo.max(-r / a);
+            } else if a < 0.0 {
+                hi = hi.min(-r / a);
+            } else if r < 0.0 {
+                lo = f64::INFINITY;
             }
-            let z = (1.0 / (w0 * p[0].2 + w1 * p[1].2 + w2 * p[2].2)) as f32;
-            let i = py * SIZE + px;
-            if z < t.depth[i] || (over != 0 && t.instance[i] == over) {
-                t.depth[i] = z;
+        }
+        if lo > hi {
+            continue;
+        }
+        let x0 = (lo - 0.5).ceil().max(0.0) as usize;
+        let x1 = ((hi - 0.5).floor() as i64).min(SIZE as i64 - 1);
+        if x1 < x0 as i64 {
+            continue;
+        }
+        // 1/z is linear in screen space: evaluate it at x0 and step along the row.
+        let iz_at = |x: f64| {
+            let w0 = e[0].0 * x + e[0].1 * y + e[0].2;
+            let w1 = e[1].0 * x + e[1].1 * y + e[1].2;
+            w0 * p[0].2 + w1 * p[1].2 + (1.0 - w0 - w1) * p[2].2
+        };
+        let start = iz_at(x0 as f64 + 0.5);
+        let step = iz_at(x0 as f64 + 1.5) - start;
+        let row = py * SIZE;
+        for (k, px) in (x0..=x1 as usize).enumerate() {
+            let iz = (start + step * k as f64) as f32;
+            let i = row + px;
+            if iz > t.inv_depth[i] || (over != 0 && t.instance[i] == over) {
+                t.inv_depth[i] = iz;
                 t.instance[i] = id;
                 if let Some(rgb) = t.rgb.as_deref_mut() {
                     rgb[3 * i..3 * i + 3].copy_from_slice(&color);
@@ -155,11 +171,11 @@ impl Renderer for ProxyRenderer {
 
     fn render(&self, scene: &Scene, cam: &Camera, rgb: bool) -> Frame {
         let mut instance = vec![0u32; SIZE * SIZE];
-        let mut depth = vec![f32::INFINITY; SIZE * SIZE];
+        let mut depth = vec![0f32; SIZE * SIZE];
         let mut rgb_buf = rgb.then(|| vec![0u8; SIZE * SIZE * 3]);
         let mut t = Target {
             instance: &mut instance,
-            depth: &mut depth,
+            inv_depth: &mut depth,
             rgb: rgb_buf.as_deref_mut(),
         };
         let light = [0.35, 0.85, 0.4];
@@ -186,7 +202,19 @@ impl Renderer for ProxyRenderer {
                 Kind::Structure => [200, 200, 205],
                 Kind::Object => class_color(&o.class),
             };
+            let (ys, yc) = o.yaw_deg.to_radians().sin_cos();
+            let d = [
+                cam.pos[0] - o.center[0],
+                cam.pos[1] - o.center[1],
+                cam.pos[2] - o.center[2],
+            ];
+            // The camera in the box's own frame: a face is seen only from its outer side.
+            let local_cam = [d[0] * yc - d[2] * ys, d[1], d[0] * ys + d[2] * yc];
+            let inside = (0..3).all(|a| local_cam[a].abs() <= o.half[a]);
             for (quad, axis, sign) in FACES {
+                if !inside && sign * local_cam[axis] < o.half[axis] {
+                    continue;
+                }
                 let color = if rgb {
                     let (s, c) = o.yaw_deg.to_radians().sin_cos();
                     let local = match axis {
@@ -219,6 +247,9 @@ impl Renderer for ProxyRenderer {
                     );
                 }
             }
+        }
+        for d in depth.iter_mut() {
+            *d = if *d > 0.0 { 1.0 / *d } else { f32::INFINITY };
         }
         Frame {
             instance,

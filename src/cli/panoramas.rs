@@ -1,0 +1,106 @@
+//! `alfred-prep panoramas`.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+
+use crate::alfred::task::TaskFilter;
+use crate::detect::oracle::OracleDetector;
+use crate::pipeline::panoramas::{run as run_stage, PanoramasConfig, Steps};
+use crate::render::proxy::ProxyRenderer;
+use crate::render::sizes::SizeTable;
+
+/// Render an eight-view panorama (45 degrees apart) at every navigation
+/// step, detect the objects in every view and write OUT/panoramas/.
+///
+/// One row per (step, view): split, task_id, t, view, view_rotation,
+/// horizon, detections (object_id, class, inclusive box, pixels, score).
+/// The embedded proxy renderer rasterises the scene's objects as boxes
+/// (sizes fitted by `calibrate`); no simulator is needed.
+#[derive(Debug, Args)]
+pub struct PanoramasArgs {
+    /// json_2.1.0 root.
+    #[arg(long, default_value = "fixtures/alfred")]
+    data: PathBuf,
+    /// Layouts folder.
+    #[arg(long, default_value = "fixtures/layouts")]
+    layouts: PathBuf,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Task filter (as for labels).
+    #[arg(long, default_value = "all")]
+    task: String,
+    /// Comma-separated splits [default: every split present].
+    #[arg(long)]
+    splits: Option<String>,
+    /// nav: navigation steps (default); all: every step.
+    #[arg(long, default_value = "nav", value_parser = ["nav", "all"])]
+    steps: String,
+    /// Renderer backend. Only `proxy` is built here (see README).
+    #[arg(long, default_value = "proxy", value_parser = ["proxy"])]
+    renderer: String,
+    /// Detector. Only `oracle` is built here.
+    #[arg(long, default_value = "oracle", value_parser = ["oracle"])]
+    detector: String,
+    /// Frames output. Only `none` is built here (MCAP is an open issue).
+    #[arg(long, default_value = "none", value_parser = ["none"])]
+    frames: String,
+    /// A size table from `calibrate` [default: the committed one].
+    #[arg(long)]
+    sizes: Option<PathBuf>,
+    /// Worker threads [default: all cores].
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Episodes per Parquet shard.
+    #[arg(long, default_value_t = 1000)]
+    episodes_per_shard: usize,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+/// Runs `panoramas`.
+pub fn run(a: PanoramasArgs) -> anyhow::Result<u8> {
+    let sizes = match &a.sizes {
+        Some(p) => serde_json::from_str(
+            &std::fs::read_to_string(p).with_context(|| p.display().to_string())?,
+        )
+        .with_context(|| format!("{}: not a size table", p.display()))?,
+        None => SizeTable::embedded(),
+    };
+    let cfg = PanoramasConfig {
+        data: a.data,
+        layouts: a.layouts,
+        out: a.out,
+        task: TaskFilter::parse(&a.task).map_err(anyhow::Error::msg)?,
+        splits: a.splits.as_deref().map(super::comma_list),
+        steps: if a.steps == "all" {
+            Steps::All
+        } else {
+            Steps::Nav
+        },
+        renderer: Box::new(ProxyRenderer),
+        detector: Box::new(OracleDetector),
+        sizes,
+        jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
+        episodes_per_shard: a.episodes_per_shard.max(1),
+        progress: !a.quiet,
+    };
+    let s = run_stage(&cfg).context("panoramas")?;
+    let r = &s.report;
+    eprintln!(
+        "panoramas: read {} episodes, wrote {} ({} views, {:.0} views/s) in {:.2} s; skipped {}; rejected {} ({})",
+        r.read,
+        r.written,
+        s.views,
+        s.views as f64 / s.seconds.max(1e-9),
+        s.seconds,
+        crate::pipeline::report::RunReport::counts_text(&r.skipped),
+        r.rejected.values().sum::<u64>(),
+        crate::pipeline::report::RunReport::counts_text(&r.rejected),
+    );
+    let _ = (&a.renderer, &a.detector, &a.frames, s.outputs.len());
+    Ok(r.exit_code())
+}

@@ -1,0 +1,301 @@
+//! The `panoramas` stage: at every navigation step (or every step) the
+//! agent looks around in eight views 45 degrees apart; each view is
+//! rendered, detected and written as a row of `OUT/panoramas/`.
+
+use std::collections::HashSet;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Instant;
+
+use arrow::array::{
+    ArrayRef, Float32Array, Int16Array, Int32Array, Int8Array, ListArray, RecordBatch, StringArray,
+    StructArray,
+};
+use arrow::buffer::OffsetBuffer;
+use serde_json::json;
+
+use crate::alfred::source::{list_episodes, ordered_map, read_episode_full, EpisodeRef};
+use crate::alfred::task::TaskFilter;
+use crate::alfred::traj::{Episode, Parsed, Reason, Rejection};
+use crate::detect::{Detection, Detector};
+use crate::io::parquet::{OutputFile, ShardedWriter};
+use crate::io::{manifest, outdir::Staging, IoError};
+use crate::pipeline::labels::StageError;
+use crate::pipeline::progress;
+use crate::pipeline::report::RunReport;
+use crate::render::calibrate::view_camera;
+use crate::render::sizes::SizeTable;
+use crate::render::Renderer;
+use crate::replay::replay;
+use crate::scene::{assemble, FloorPlans};
+use crate::schema;
+
+/// Views per panorama.
+pub const VIEWS: u8 = 8;
+
+/// Which steps get a panorama.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Steps {
+    /// Navigation steps only (the paper's setting).
+    Nav,
+    /// Every step, interaction steps included (detector training data).
+    All,
+}
+
+/// A validated `panoramas` configuration.
+pub struct PanoramasConfig {
+    /// json_2.1.0 root.
+    pub data: PathBuf,
+    /// Layouts folder.
+    pub layouts: PathBuf,
+    /// Output root.
+    pub out: PathBuf,
+    /// Task filter.
+    pub task: TaskFilter,
+    /// Splits (`None`: all present).
+    pub splits: Option<Vec<String>>,
+    /// Which steps.
+    pub steps: Steps,
+    /// The renderer.
+    pub renderer: Box<dyn Renderer>,
+    /// The detector.
+    pub detector: Box<dyn Detector>,
+    /// The proxy's size table.
+    pub sizes: SizeTable,
+    /// Worker threads.
+    pub jobs: usize,
+    /// Episodes per shard.
+    pub episodes_per_shard: usize,
+    /// Progress bar.
+    pub progress: bool,
+}
+
+/// One view's row.
+pub struct ViewRow {
+    /// Step index.
+    pub t: i32,
+    /// View 0..7.
+    pub view: i8,
+    /// Heading of the view in degrees.
+    pub view_rotation: i32,
+    /// Camera horizon.
+    pub horizon: i32,
+    /// Detections.
+    pub detections: Vec<Detection>,
+}
+
+/// The panorama rows of one episode.
+pub fn episode_views(
+    ep: &Episode,
+    cfg: &PanoramasConfig,
+    scene: &crate::scene::Scene,
+) -> Vec<ViewRow> {
+    let (poses, _) = replay(ep);
+    let mut rows = Vec::new();
+    for (t, (a, pose)) in ep.low.iter().zip(&poses).enumerate() {
+        if cfg.steps == Steps::Nav && !ep.subgoals[a.high_idx].is_nav() {
+            continue;
+        }
+        for view in 0..VIEWS {
+            let cam = view_camera(pose, ep.init_y, view);
+            let frame = cfg.renderer.render(scene, &cam, false);
+            rows.push(ViewRow {
+                t: t as i32,
+                view: view as i8,
+                view_rotation: (pose.rotation + 45 * view as i32) % 360,
+                horizon: pose.horizon,
+                detections: cfg.detector.detect(scene, &frame),
+            });
+        }
+    }
+    rows
+}
+
+/// The rows as a `panoramas` batch.
+pub fn views_batch(split: &str, task_id: &str, rows: &[ViewRow]) -> RecordBatch {
+    let dets: Vec<&Detection> = rows.iter().flat_map(|r| &r.detections).collect();
+    let fields = schema::detection_fields();
+    let children: Vec<ArrayRef> = vec![
+        Arc::new(StringArray::from_iter_values(
+            dets.iter().map(|d| d.object_id.as_str()),
+        )),
+        Arc::new(StringArray::from_iter_values(
+            dets.iter().map(|d| d.class.as_str()),
+        )),
+        Arc::new(Int16Array::from_iter_values(dets.iter().map(|d| d.x1))),
+        Arc::new(Int16Array::from_iter_values(dets.iter().map(|d| d.y1))),
+        Arc::new(Int16Array::from_iter_values(dets.iter().map(|d| d.x2))),
+        Arc::new(Int16Array::from_iter_values(dets.iter().map(|d| d.y2))),
+        Arc::new(Int32Array::from_iter_values(dets.iter().map(|d| d.pixels))),
+        Arc::new(Float32Array::from_iter_values(dets.iter().map(|d| d.score))),
+    ];
+    let structs = StructArray::new(fields, children, None);
+    let offsets = OffsetBuffer::from_lengths(rows.iter().map(|r| r.detections.len()));
+    let list = ListArray::new(schema::detection_item(), offsets, Arc::new(structs), None);
+    let n = rows.len();
+    let cols: Vec<ArrayRef> = vec![
+        Arc::new(StringArray::from_iter_values(std::iter::repeat_n(split, n))),
+        Arc::new(StringArray::from_iter_values(std::iter::repeat_n(
+            task_id, n,
+        ))),
+        Arc::new(Int32Array::from_iter_values(rows.iter().map(|r| r.t))),
+        Arc::new(Int8Array::from_iter_values(rows.iter().map(|r| r.view))),
+        Arc::new(Int32Array::from_iter_values(
+            rows.iter().map(|r| r.view_rotation),
+        )),
+        Arc::new(Int32Array::from_iter_values(rows.iter().map(|r| r.horizon))),
+        Arc::new(list),
+    ];
+    RecordBatch::try_new(schema::panoramas(), cols).expect("panorama columns match the schema")
+}
+
+enum Work {
+    Rejected(Rejection),
+    Skipped(Reason, String),
+    Done(String, RecordBatch, usize),
+}
+
+fn work(r: &EpisodeRef, cfg: &PanoramasConfig, plans: &FloorPlans) -> Work {
+    let ep = match read_episode_full(r) {
+        Err(e) => return Work::Rejected(e),
+        Ok(Parsed::NoPlan { task_id, .. }) => return Work::Skipped(Reason::NoPlan, task_id),
+        Ok(Parsed::Episode(ep)) => ep,
+    };
+    if !cfg.task.keeps(&ep.task_type) {
+        return Work::Skipped(Reason::TaskFilter, ep.task_id);
+    }
+    let fp = plans.get(&ep.floor_plan);
+    let (layout, receptacles) = match fp.as_ref() {
+        Ok(v) => v,
+        Err(e) => {
+            return Work::Rejected(Rejection {
+                reason: Reason::BadLayout,
+                detail: e.clone(),
+            })
+        }
+    };
+    let scene = match assemble(&ep, receptacles, layout, &cfg.sizes) {
+        Ok(s) => s,
+        Err(e) => {
+            return Work::Rejected(Rejection {
+                reason: Reason::BadField,
+                detail: e,
+            })
+        }
+    };
+    let rows = episode_views(&ep, cfg, &scene);
+    Work::Done(
+        ep.task_id.clone(),
+        views_batch(&r.split, &ep.task_id, &rows),
+        rows.len(),
+    )
+}
+
+/// What the stage did.
+pub struct PanoramasSummary {
+    /// Counts and errors.
+    pub report: RunReport,
+    /// Views rendered.
+    pub views: u64,
+    /// Files written.
+    pub outputs: Vec<OutputFile>,
+    /// Wall time.
+    pub seconds: f64,
+}
+
+/// Runs the stage.
+pub fn run(cfg: &PanoramasConfig) -> Result<PanoramasSummary, StageError> {
+    let start = Instant::now();
+    let refs = list_episodes(&cfg.data, cfg.splits.as_deref())?;
+    std::fs::create_dir_all(&cfg.out).map_err(|e| IoError::file(&cfg.out, e))?;
+    let staging = Staging::new(&cfg.out, "panoramas")?;
+    let mut writer = ShardedWriter::new(
+        &staging.table_dir("panoramas"),
+        "panoramas",
+        schema::panoramas(),
+        cfg.episodes_per_shard,
+    )?;
+    let plans = FloorPlans::new(&cfg.layouts);
+    let pb = progress::bar(refs.len() as u64, "panoramas", cfg.progress);
+    let mut report = RunReport::default();
+    let mut seen: HashSet<String> = HashSet::new();
+    let mut views = 0u64;
+    let mut index = 0;
+    ordered_map(
+        &refs,
+        cfg.jobs,
+        |r| work(r, cfg, &plans),
+        |w| -> Result<(), StageError> {
+            let r = &refs[index];
+            index += 1;
+            report.read += 1;
+            pb.inc(1);
+            let print = |line: String| pb.suspend(|| eprintln!("{line}"));
+            match w {
+                Work::Rejected(e) => report.record(&r.path, &e, print),
+                Work::Skipped(reason, id) => {
+                    if !seen.insert(id.clone()) {
+                        let e = Rejection {
+                            reason: Reason::DuplicateTaskId,
+                            detail: format!("task_id {id} was already read"),
+                        };
+                        report.record(&r.path, &e, print);
+                    } else {
+                        report.record(
+                            &r.path,
+                            &Rejection {
+                                reason,
+                                detail: String::new(),
+                            },
+                            print,
+                        );
+                    }
+                }
+                Work::Done(id, batch, n) => {
+                    if !seen.insert(id.clone()) {
+                        let e = Rejection {
+                            reason: Reason::DuplicateTaskId,
+                            detail: format!("task_id {id} was already read"),
+                        };
+                        report.record(&r.path, &e, print);
+                    } else {
+                        writer.write_episode(&batch)?;
+                        report.written += 1;
+                        views += n as u64;
+                    }
+                }
+            }
+            Ok(())
+        },
+    )?;
+    pb.finish_and_clear();
+    let outputs = writer.finish()?;
+    staging.commit(&["panoramas"])?;
+    let seconds = start.elapsed().as_secs_f64();
+    let entry = json!({
+        "version": env!("CARGO_PKG_VERSION"),
+        "arguments": {
+            "data": cfg.data.display().to_string(),
+            "layouts": cfg.layouts.display().to_string(),
+            "task": cfg.task.name(),
+            "splits": cfg.splits,
+            "steps": if cfg.steps == Steps::Nav { "nav" } else { "all" },
+            "renderer": cfg.renderer.name(),
+            "detector": cfg.detector.name(),
+            "size_table": cfg.sizes.source,
+            "jobs": cfg.jobs,
+        },
+        "seconds": seconds,
+        "views": views,
+        "views_per_second": views as f64 / seconds.max(1e-9),
+        "counts": report.to_json(),
+        "outputs": outputs,
+    });
+    manifest::update_stage(&cfg.out, "panoramas", entry)?;
+    Ok(PanoramasSummary {
+        report,
+        views,
+        outputs,
+        seconds,
+    })
+}
