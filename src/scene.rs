@@ -179,21 +179,6 @@ pub fn assemble(
     Ok(Scene { objects })
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn classes_of_ids() {
-        assert_eq!(class_of("Pan|-01.08|+00.95|-01.53"), "Pan");
-        assert_eq!(class_of("Sink|+00.00|+00.89|-01.44|SinkBasin"), "SinkBasin");
-        assert_eq!(
-            class_of("Apple|+00.00|+00.89|-01.44|AppleSliced_3"),
-            "AppleSliced"
-        );
-    }
-}
-
 /// A floor plan's layout and receptacle ids.
 pub type FloorPlanData = (Layout, Vec<String>);
 
@@ -228,5 +213,20 @@ impl FloorPlans {
             .expect("cache lock")
             .insert(floor_plan.to_string(), v.clone());
         v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn classes_of_ids() {
+        assert_eq!(class_of("Pan|-01.08|+00.95|-01.53"), "Pan");
+        assert_eq!(class_of("Sink|+00.00|+00.89|-01.44|SinkBasin"), "SinkBasin");
+        assert_eq!(
+            class_of("Apple|+00.00|+00.89|-01.44|AppleSliced_3"),
+            "AppleSliced"
+        );
     }
 }

@@ -147,6 +147,8 @@ pub fn all_tables() -> Vec<(&'static str, SchemaRef)> {
         ("steps", steps()),
         ("subgoals", subgoals()),
         ("episodes", episodes()),
+        ("panoramas", panoramas()),
+        ("per_unit", per_unit()),
     ]
 }
 

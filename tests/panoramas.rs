@@ -1,0 +1,110 @@
+//! `alfred-prep panoramas` on the fixture, at the process boundary.
+
+mod common;
+
+use arrow::array::{Array, AsArray};
+use arrow::datatypes::{Int32Type, Int8Type};
+use common::*;
+
+fn panoramas(out: &std::path::Path, extra: &[&str]) -> (i32, String) {
+    let mut args = vec!["panoramas", "-q", "--out", out.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let (code, _, err) = run(&args);
+    (code, err)
+}
+
+#[test]
+fn eight_views_per_navigation_step() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (code, err) = panoramas(tmp.path(), &[]);
+    assert_eq!(code, 0, "{err}");
+    let (code, _, err) = run(&["labels", "-q", "--out", tmp.path().to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    let pano = concat(&read_table(&tmp.path().join("panoramas")));
+    let steps = concat(&read_table(&tmp.path().join("steps")));
+    let nav = steps.column_by_name("is_nav").unwrap().as_boolean();
+    let n_nav = (0..nav.len()).filter(|&i| nav.value(i)).count();
+    assert_eq!(pano.num_rows(), 8 * n_nav);
+    assert_eq!(
+        pano.schema().fields(),
+        alfred_prep::schema::panoramas().fields()
+    );
+    // Views 0..7 in order, each 45 degrees on from the agent's heading.
+    let view = pano
+        .column_by_name("view")
+        .unwrap()
+        .as_primitive::<Int8Type>();
+    let rot = pano
+        .column_by_name("view_rotation")
+        .unwrap()
+        .as_primitive::<Int32Type>();
+    let srot = steps
+        .column_by_name("rotation")
+        .unwrap()
+        .as_primitive::<Int32Type>();
+    let first_nav = (0..nav.len()).find(|&i| nav.value(i)).unwrap();
+    for p in 0..8 {
+        assert_eq!(view.value(p), p as i8);
+        assert_eq!(rot.value(p), (srot.value(first_nav) + 45 * p as i32) % 360);
+    }
+    // Detections: boxes inside the image, at least 10 pixels, ids in THOR's format.
+    let dets = pano.column_by_name("detections").unwrap().as_list::<i32>();
+    let mut total = 0;
+    for i in 0..dets.len() {
+        let d = dets.value(i);
+        let d = d.as_struct();
+        let x1 = d
+            .column_by_name("x1")
+            .unwrap()
+            .as_primitive::<arrow::datatypes::Int16Type>();
+        let x2 = d
+            .column_by_name("x2")
+            .unwrap()
+            .as_primitive::<arrow::datatypes::Int16Type>();
+        let px = d
+            .column_by_name("pixels")
+            .unwrap()
+            .as_primitive::<Int32Type>();
+        let ids = d.column_by_name("object_id").unwrap().as_string::<i32>();
+        for k in 0..d.len() {
+            total += 1;
+            assert!(0 <= x1.value(k) && x1.value(k) <= x2.value(k) && x2.value(k) < 300);
+            assert!(px.value(k) >= 10);
+            assert!(ids.value(k).split('|').count() >= 4, "{}", ids.value(k));
+        }
+    }
+    assert!(
+        total > pano.num_rows(),
+        "most views see several objects: {total}"
+    );
+}
+
+#[test]
+fn output_bytes_do_not_depend_on_jobs_and_bad_layouts_are_reported() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    assert_eq!(panoramas(&a, &["--jobs", "1"]).0, 0);
+    assert_eq!(panoramas(&b, &["--jobs", "2"]).0, 0);
+    let (sa, sb) = (shards(&a.join("panoramas")), shards(&b.join("panoramas")));
+    assert_eq!(sa.len(), 1);
+    assert_eq!(
+        std::fs::read(&sa[0]).unwrap(),
+        std::fs::read(&sb[0]).unwrap()
+    );
+
+    // A layouts folder missing FloorPlan10: that episode is rejected, the others written.
+    let layouts = tmp.path().join("layouts");
+    copy_tree(&root().join("fixtures/layouts"), &layouts);
+    std::fs::remove_file(layouts.join("FloorPlan10-layout.npy")).unwrap();
+    let out = tmp.path().join("c");
+    let (code, err) = panoramas(&out, &["--layouts", layouts.to_str().unwrap()]);
+    assert_eq!(code, 3, "{err}");
+    assert!(
+        err.contains("bad_layout") && err.contains("FloorPlan10-layout.npy"),
+        "{err}"
+    );
+    let pano = concat(&read_table(&out.join("panoramas")));
+    let ids = pano.column_by_name("task_id").unwrap().as_string::<i32>();
+    assert!((0..ids.len()).all(|i| ids.value(i) != "trial_T20190908_113610_425142"));
+    assert!(pano.num_rows() > 0);
+}
