@@ -48,6 +48,39 @@ pub fn steps() -> SchemaRef {
     ])
 }
 
+/// The struct of one spatial token in `steps.tokens`.
+pub fn token_fields() -> arrow::datatypes::Fields {
+    let f32f = |n: &str| Field::new(n, DataType::Float32, false);
+    arrow::datatypes::Fields::from(vec![
+        utf8("class"),
+        Field::new("view", DataType::Int8, false),
+        f32f("cx"),
+        f32f("cy"),
+        f32f("w"),
+        f32f("h"),
+        f32f("theta_deg"),
+        f32f("phi_deg"),
+        Field::new(
+            "vec",
+            DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), 5),
+            false,
+        ),
+    ])
+}
+
+/// The list item field of `steps.tokens`.
+pub fn token_item() -> Arc<Field> {
+    Arc::new(Field::new("item", DataType::Struct(token_fields()), false))
+}
+
+/// `steps` with the `tokens` column (`labels --panoramas`).
+pub fn steps_with_tokens() -> SchemaRef {
+    let base = steps();
+    let mut fields: Vec<Field> = base.fields().iter().map(|f| f.as_ref().clone()).collect();
+    fields.push(Field::new("tokens", DataType::List(token_item()), false));
+    with_version(fields)
+}
+
 /// `subgoals`: one row per (episode, annotation, subgoal).
 pub fn subgoals() -> SchemaRef {
     with_version(vec![
@@ -145,6 +178,7 @@ pub fn per_unit() -> SchemaRef {
 pub fn all_tables() -> Vec<(&'static str, SchemaRef)> {
     vec![
         ("steps", steps()),
+        ("steps_with_tokens", steps_with_tokens()),
         ("subgoals", subgoals()),
         ("episodes", episodes()),
         ("panoramas", panoramas()),

@@ -108,3 +108,78 @@ fn output_bytes_do_not_depend_on_jobs_and_bad_layouts_are_reported() {
     assert!((0..ids.len()).all(|i| ids.value(i) != "trial_T20190908_113610_425142"));
     assert!(pano.num_rows() > 0);
 }
+
+#[test]
+fn labels_gain_spatial_tokens_from_panoramas() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path();
+    assert_eq!(panoramas(out, &[]).0, 0);
+    let pano_dir = out.join("panoramas");
+    let (code, _, err) = run(&[
+        "labels",
+        "-q",
+        "--out",
+        out.to_str().unwrap(),
+        "--panoramas",
+        pano_dir.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let steps = concat(&read_table(&out.join("steps")));
+    assert_eq!(
+        steps.schema().fields(),
+        alfred_prep::schema::steps_with_tokens().fields()
+    );
+    let pano = concat(&read_table(&pano_dir));
+    let dets = pano.column_by_name("detections").unwrap().as_list::<i32>();
+    let nav = steps.column_by_name("is_nav").unwrap().as_boolean();
+    let tokens = steps.column_by_name("tokens").unwrap().as_list::<i32>();
+    // Panorama rows come 8 per navigation step in step order.
+    let mut view_row = 0;
+    for i in 0..steps.num_rows() {
+        let n = tokens.value(i).len();
+        if !nav.value(i) {
+            assert_eq!(n, 0, "non-navigation steps have no tokens");
+            continue;
+        }
+        let expected: usize = (view_row..view_row + 8).map(|r| dets.value(r).len()).sum();
+        assert_eq!(n, expected, "step row {i}");
+        if n > 0 {
+            // The first token is the first detection of the first view that has one.
+            let r = (view_row..view_row + 8)
+                .find(|&r| !dets.value(r).is_empty())
+                .unwrap();
+            let d = dets.value(r);
+            let d = d.as_struct();
+            let x1 = d
+                .column_by_name("x1")
+                .unwrap()
+                .as_primitive::<arrow::datatypes::Int16Type>()
+                .value(0) as f64;
+            let x2 = d
+                .column_by_name("x2")
+                .unwrap()
+                .as_primitive::<arrow::datatypes::Int16Type>()
+                .value(0) as f64;
+            let view = pano
+                .column_by_name("view")
+                .unwrap()
+                .as_primitive::<Int8Type>()
+                .value(r) as f64;
+            let t = tokens.value(i);
+            let t = t.as_struct();
+            let theta = t
+                .column_by_name("theta_deg")
+                .unwrap()
+                .as_primitive::<arrow::datatypes::Float32Type>()
+                .value(0) as f64;
+            let cx = (x1 + x2 + 1.0) / 600.0;
+            let expect = (2.0 * (cx - 0.5) * 30f64.to_radians().tan())
+                .atan()
+                .to_degrees()
+                + 45.0 * view;
+            assert!((theta - expect).abs() < 1e-3, "{theta} vs {expect}");
+        }
+        view_row += 8;
+    }
+    assert_eq!(view_row, pano.num_rows());
+}

@@ -38,6 +38,10 @@ pub struct LabelsArgs {
     /// Episodes per Parquet shard.
     #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(1..))]
     episodes_per_shard: u64,
+    /// The `OUT/panoramas` folder of a `panoramas` run: adds the spatial
+    /// `tokens` column to steps (empty on non-navigation steps).
+    #[arg(long)]
+    panoramas: Option<PathBuf>,
     /// No progress bar.
     #[arg(long, short)]
     quiet: bool,
@@ -54,6 +58,7 @@ impl LabelsArgs {
             jobs: self.jobs.unwrap_or_else(super::default_jobs).max(1),
             episodes_per_shard: self.episodes_per_shard as usize,
             progress: !self.quiet,
+            panoramas: self.panoramas,
         })
     }
 }

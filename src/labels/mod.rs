@@ -25,10 +25,20 @@ pub struct EpisodeLabels {
     /// Annotations left out of `subgoals` because their `high_descs` count
     /// differs from the subgoal count.
     pub high_descs_mismatches: usize,
+    /// Navigation steps without a panorama in the `--panoramas` folder.
+    pub missing_panoramas: usize,
 }
 
 /// Replays an episode and builds its `steps` and `subgoals` rows.
-pub fn episode_labels(split: &str, ep: &Episode) -> EpisodeLabels {
+///
+/// With a panorama index, `steps` gets the `tokens` column (an empty list on
+/// non-navigation steps and on steps the index has no panorama for; the
+/// latter are counted in `missing_panoramas`).
+pub fn episode_labels(
+    split: &str,
+    ep: &Episode,
+    panoramas: Option<&tokens::PanoramaIndex>,
+) -> EpisodeLabels {
     let (poses, final_pose) = replay(ep);
     let goals = goal_poses(ep, &poses, final_pose);
     let n = ep.low.len();
@@ -87,8 +97,30 @@ pub fn episode_labels(split: &str, ep: &Episode) -> EpisodeLabels {
         Arc::new(cos_b.finish()),
         Arc::new(dist_b.finish()),
     ];
-    let steps =
-        RecordBatch::try_new(schema::steps(), cols).expect("steps columns match the schema");
+    let mut cols = cols;
+    let mut missing_panoramas = 0;
+    let schema = match panoramas {
+        None => schema::steps(),
+        Some(idx) => {
+            let rows: Vec<Vec<tokens::Token>> = ep
+                .low
+                .iter()
+                .enumerate()
+                .map(|(t, a)| {
+                    if !ep.subgoals[a.high_idx].is_nav() {
+                        return Vec::new();
+                    }
+                    idx.tokens(&ep.task_id, t as i32).unwrap_or_else(|| {
+                        missing_panoramas += 1;
+                        Vec::new()
+                    })
+                })
+                .collect();
+            cols.push(tokens::tokens_column(&rows));
+            schema::steps_with_tokens()
+        }
+    };
+    let steps = RecordBatch::try_new(schema, cols).expect("steps columns match the schema");
 
     let (subgoals, high_descs_mismatches) = subgoal_rows(split, ep);
     EpisodeLabels {
@@ -96,6 +128,7 @@ pub fn episode_labels(split: &str, ep: &Episode) -> EpisodeLabels {
         subgoals,
         location_mismatches: location_mismatches(ep, &goals),
         high_descs_mismatches,
+        missing_panoramas,
     }
 }
 

@@ -1,8 +1,20 @@
 //! Spatial tokens (SPEC section 4): a detected box in view p placed in
 //! panoramic, agent-body coordinates.
 
+use std::collections::HashMap;
+use std::path::Path;
+use std::sync::Arc;
+
+use arrow::array::{
+    Array, ArrayRef, AsArray, FixedSizeListArray, Float32Array, Int8Array, ListArray, StringArray,
+    StructArray,
+};
+use arrow::buffer::OffsetBuffer;
+use arrow::datatypes::{Int16Type, Int32Type, Int8Type};
+
 use crate::detect::Detection;
 use crate::geometry::FOV_DEG;
+use crate::io::IoError;
 
 /// One spatial token.
 #[derive(Debug, Clone, PartialEq)]
@@ -57,6 +69,186 @@ pub fn token(d: &Detection, view: u8, horizon: i32) -> Token {
             h as f32,
         ],
     }
+}
+
+/// A detection as kept in memory for the join: the box, its view and the
+/// camera horizon (12 bytes and a class index).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct CompactDet {
+    class: u32,
+    view: i8,
+    horizon: i8,
+    bbox: [i16; 4],
+}
+
+/// Every detection of a `panoramas` folder, by (task_id, t).
+#[derive(Debug, Default)]
+pub struct PanoramaIndex {
+    classes: Vec<String>,
+    by_step: HashMap<String, HashMap<i32, Vec<CompactDet>>>,
+}
+
+impl PanoramaIndex {
+    /// Reads every shard of `dir` (the `OUT/panoramas` folder).
+    pub fn load(dir: &Path) -> Result<PanoramaIndex, IoError> {
+        use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+        let mut files: Vec<_> = std::fs::read_dir(dir)
+            .map_err(|e| IoError::file(dir, e))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "parquet"))
+            .collect();
+        files.sort();
+        if files.is_empty() {
+            return Err(IoError::Other {
+                path: dir.into(),
+                message: "no .parquet shards (expected OUT/panoramas from `alfred-prep panoramas`)"
+                    .into(),
+            });
+        }
+        let mut idx = PanoramaIndex::default();
+        let mut class_ids: HashMap<String, u32> = HashMap::new();
+        for path in files {
+            let f = std::fs::File::open(&path).map_err(|e| IoError::file(&path, e))?;
+            let reader = ParquetRecordBatchReaderBuilder::try_new(f)
+                .and_then(|b| b.build())
+                .map_err(|e| IoError::parquet(&path, e))?;
+            for batch in reader {
+                let batch = batch.map_err(|e| IoError::parquet(&path, e.into()))?;
+                let col = |n: &str| {
+                    batch
+                        .column_by_name(n)
+                        .cloned()
+                        .ok_or_else(|| IoError::Other {
+                            path: path.clone(),
+                            message: format!("no column {n}"),
+                        })
+                };
+                let (task, t, view, hor, dets) = (
+                    col("task_id")?,
+                    col("t")?,
+                    col("view")?,
+                    col("horizon")?,
+                    col("detections")?,
+                );
+                let (task, t, view, hor) = (
+                    task.as_string::<i32>(),
+                    t.as_primitive::<Int32Type>(),
+                    view.as_primitive::<Int8Type>(),
+                    hor.as_primitive::<Int32Type>(),
+                );
+                let dets = dets.as_list::<i32>();
+                for row in 0..batch.num_rows() {
+                    let d = dets.value(row);
+                    let d = d.as_struct();
+                    let cls = d
+                        .column_by_name("class")
+                        .map(|c| c.as_string::<i32>().clone());
+                    let bx: Vec<_> = ["x1", "y1", "x2", "y2"]
+                        .iter()
+                        .filter_map(|n| {
+                            d.column_by_name(n)
+                                .map(|c| c.as_primitive::<Int16Type>().clone())
+                        })
+                        .collect();
+                    let (Some(cls), 4) = (cls, bx.len()) else {
+                        return Err(IoError::Other {
+                            path: path.clone(),
+                            message: "detections lack class or box columns".into(),
+                        });
+                    };
+                    let entry = idx
+                        .by_step
+                        .entry(task.value(row).to_string())
+                        .or_default()
+                        .entry(t.value(row))
+                        .or_default();
+                    for k in 0..d.len() {
+                        let name = cls.value(k);
+                        let next = class_ids.len() as u32;
+                        let c = *class_ids.entry(name.to_string()).or_insert_with(|| {
+                            idx.classes.push(name.to_string());
+                            next
+                        });
+                        entry.push(CompactDet {
+                            class: c,
+                            view: view.value(row),
+                            horizon: hor.value(row) as i8,
+                            bbox: [
+                                bx[0].value(k),
+                                bx[1].value(k),
+                                bx[2].value(k),
+                                bx[3].value(k),
+                            ],
+                        });
+                    }
+                }
+            }
+        }
+        Ok(idx)
+    }
+
+    /// The tokens of a step, in view order then detection order, or `None`
+    /// when the folder has no panorama for it.
+    pub fn tokens(&self, task_id: &str, t: i32) -> Option<Vec<Token>> {
+        let dets = self.by_step.get(task_id)?.get(&t)?;
+        Some(
+            dets.iter()
+                .map(|d| {
+                    let det = Detection {
+                        object_id: String::new(),
+                        class: self.classes[d.class as usize].clone(),
+                        x1: d.bbox[0],
+                        y1: d.bbox[1],
+                        x2: d.bbox[2],
+                        y2: d.bbox[3],
+                        pixels: 0,
+                        score: 1.0,
+                    };
+                    token(&det, d.view as u8, d.horizon as i32)
+                })
+                .collect(),
+        )
+    }
+
+    /// Whether the folder has any panorama of this episode.
+    pub fn has_episode(&self, task_id: &str) -> bool {
+        self.by_step.contains_key(task_id)
+    }
+}
+
+/// The `tokens` column from one token list per row.
+pub fn tokens_column(rows: &[Vec<Token>]) -> ArrayRef {
+    let all: Vec<&Token> = rows.iter().flatten().collect();
+    let f = |get: fn(&Token) -> f32| {
+        Arc::new(Float32Array::from_iter_values(all.iter().map(|t| get(t)))) as ArrayRef
+    };
+    let vec_values = Float32Array::from_iter_values(all.iter().flat_map(|t| t.vec));
+    let vec_field = Arc::new(arrow::datatypes::Field::new(
+        "item",
+        arrow::datatypes::DataType::Float32,
+        false,
+    ));
+    let vecs = FixedSizeListArray::new(vec_field, 5, Arc::new(vec_values), None);
+    let children: Vec<ArrayRef> = vec![
+        Arc::new(StringArray::from_iter_values(
+            all.iter().map(|t| t.class.as_str()),
+        )),
+        Arc::new(Int8Array::from_iter_values(all.iter().map(|t| t.view))),
+        f(|t| t.cx),
+        f(|t| t.cy),
+        f(|t| t.w),
+        f(|t| t.h),
+        f(|t| t.theta_deg),
+        f(|t| t.phi_deg),
+        Arc::new(vecs),
+    ];
+    let structs = StructArray::new(crate::schema::token_fields(), children, None);
+    Arc::new(ListArray::new(
+        crate::schema::token_item(),
+        OffsetBuffer::from_lengths(rows.iter().map(Vec::len)),
+        Arc::new(structs),
+        None,
+    ))
 }
 
 #[cfg(test)]

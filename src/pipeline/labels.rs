@@ -12,6 +12,7 @@ use crate::alfred::task::TaskFilter;
 use crate::alfred::traj::{Parsed, Reason, Rejection};
 use crate::io::parquet::{OutputFile, ShardedWriter};
 use crate::io::{manifest, outdir::Staging, IoError};
+use crate::labels::tokens::PanoramaIndex;
 use crate::labels::{episode_labels, episode_row_batch, EpisodeLabels, EpisodeRow};
 use crate::pipeline::progress;
 use crate::pipeline::report::RunReport;
@@ -37,6 +38,8 @@ pub struct LabelsConfig {
     pub episodes_per_shard: usize,
     /// Show a progress bar on stderr.
     pub progress: bool,
+    /// `OUT/panoramas` of a `panoramas` run: adds the `tokens` column.
+    pub panoramas: Option<PathBuf>,
 }
 
 impl Default for LabelsConfig {
@@ -51,6 +54,7 @@ impl Default for LabelsConfig {
                 .unwrap_or(1),
             episodes_per_shard: 1000,
             progress: true,
+            panoramas: None,
         }
     }
 }
@@ -121,7 +125,7 @@ enum Work {
     Labelled(Box<EpisodeRow>, Box<EpisodeLabels>, usize),
 }
 
-fn work(r: &EpisodeRef, task: &TaskFilter) -> Work {
+fn work(r: &EpisodeRef, task: &TaskFilter, panoramas: Option<&PanoramaIndex>) -> Work {
     let parsed = match read_episode(r) {
         Ok(p) => p,
         Err(e) => return Work::Rejected(e),
@@ -156,7 +160,7 @@ fn work(r: &EpisodeRef, task: &TaskFilter) -> Work {
         row.status = Reason::TaskFilter.as_str().into();
         return Work::Filtered(Box::new(row));
     }
-    let labels = episode_labels(&r.split, &ep);
+    let labels = episode_labels(&r.split, &ep, panoramas);
     row.location_mismatches = Some(labels.location_mismatches as i32);
     let has_end = ep.has_end;
     Work::Labelled(Box::new(row), Box::new(labels), usize::from(!has_end))
@@ -166,10 +170,20 @@ fn work(r: &EpisodeRef, task: &TaskFilter) -> Work {
 pub fn run(cfg: &LabelsConfig) -> Result<LabelsSummary, StageError> {
     let start = Instant::now();
     let refs = list_episodes(&cfg.data, cfg.splits.as_deref())?;
+    let panoramas = cfg
+        .panoramas
+        .as_deref()
+        .map(PanoramaIndex::load)
+        .transpose()?;
     std::fs::create_dir_all(&cfg.out).map_err(|e| IoError::file(&cfg.out, e))?;
     let staging = Staging::new(&cfg.out, "labels")?;
     let per = cfg.episodes_per_shard;
-    let mut steps = ShardedWriter::new(&staging.table_dir("steps"), "steps", schema::steps(), per)?;
+    let steps_schema = if panoramas.is_some() {
+        schema::steps_with_tokens()
+    } else {
+        schema::steps()
+    };
+    let mut steps = ShardedWriter::new(&staging.table_dir("steps"), "steps", steps_schema, per)?;
     let mut subgoals = ShardedWriter::new(
         &staging.table_dir("subgoals"),
         "subgoals",
@@ -190,7 +204,7 @@ pub fn run(cfg: &LabelsConfig) -> Result<LabelsSummary, StageError> {
     ordered_map(
         &refs,
         cfg.jobs,
-        |r| work(r, &cfg.task),
+        |r| work(r, &cfg.task, panoramas.as_ref()),
         |w| -> Result<(), StageError> {
             let r = &refs[index];
             index += 1;
@@ -262,6 +276,7 @@ pub fn run(cfg: &LabelsConfig) -> Result<LabelsSummary, StageError> {
                         report.quirk("missing_end", missing_end as u64);
                         report.quirk("location_mismatch", labels.location_mismatches as u64);
                         report.quirk("high_descs_mismatch", labels.high_descs_mismatches as u64);
+                        report.quirk("missing_panorama", labels.missing_panoramas as u64);
                         *row
                     }
                 }
@@ -285,6 +300,7 @@ pub fn run(cfg: &LabelsConfig) -> Result<LabelsSummary, StageError> {
             "splits": cfg.splits,
             "jobs": cfg.jobs,
             "episodes_per_shard": cfg.episodes_per_shard,
+            "panoramas": cfg.panoramas.as_ref().map(|p| p.display().to_string()),
         },
         "seconds": seconds,
         "counts": report.to_json(),
