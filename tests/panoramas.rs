@@ -183,3 +183,53 @@ fn labels_gain_spatial_tokens_from_panoramas() {
     }
     assert_eq!(view_row, pano.num_rows());
 }
+
+/// `show` draws the picture a person checks first; keep it as a golden
+/// image (`UPDATE_GOLDEN=1 cargo test` rewrites it after an intended change).
+#[test]
+fn golden_show_picture() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("show.png");
+    let (code, _, err) = run(&[
+        "show",
+        "--task-id",
+        "trial_T20190909_002950_338362",
+        "--t",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let got = std::fs::read(&out).unwrap();
+    let golden = root().join("tests/golden/show.png");
+    if std::env::var_os("UPDATE_GOLDEN").is_some() {
+        std::fs::write(&golden, &got).unwrap();
+    }
+    assert!(
+        got == std::fs::read(&golden).unwrap(),
+        "show.png differs from tests/golden/show.png"
+    );
+    let (code, _, err) = run(&[
+        "show",
+        "--task-id",
+        "trial_nope",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("no episode with a plan and task_id trial_nope"),
+        "{err}"
+    );
+    let (code, _, err) = run(&[
+        "show",
+        "--task-id",
+        "trial_T20190909_002950_338362",
+        "--t",
+        "999",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 1);
+    assert!(err.contains("t = 999"), "{err}");
+}

@@ -6,6 +6,7 @@ pub mod eval;
 pub mod labels;
 pub mod panoramas;
 pub mod schema;
+pub mod show;
 
 use std::process::ExitCode;
 
@@ -31,6 +32,7 @@ enum Command {
     Calibrate(calibrate::CalibrateArgs),
     Eval(eval::EvalArgs),
     Rollouts(eval::RolloutsArgs),
+    Show(show::ShowArgs),
     Schema(schema::SchemaArgs),
 }
 
@@ -50,6 +52,7 @@ pub fn main() -> ExitCode {
         Command::Calibrate(a) => calibrate::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Rollouts(a) => eval::run_rollouts_cmd(a),
+        Command::Show(a) => show::run(a),
         Command::Schema(a) => schema::run(a),
     };
     match result {

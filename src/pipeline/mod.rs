@@ -8,3 +8,4 @@ pub mod panoramas;
 pub mod progress;
 pub mod report;
 pub mod rollouts;
+pub mod show;

@@ -1,0 +1,45 @@
+//! `alfred-prep show`.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+
+use crate::pipeline::show::{run as run_show, ShowConfig};
+use crate::render::sizes::SizeTable;
+
+/// Draw the eight panorama views of one step side by side, with the oracle's
+/// boxes and class labels and a red arrow for the goal direction (PNG).
+#[derive(Debug, Args)]
+pub struct ShowArgs {
+    /// json_2.1.0 root.
+    #[arg(long, default_value = "fixtures/alfred")]
+    data: PathBuf,
+    /// Layouts folder.
+    #[arg(long, default_value = "fixtures/layouts")]
+    layouts: PathBuf,
+    /// The episode's task_id.
+    #[arg(long)]
+    task_id: String,
+    /// The step (index into the expert's low actions).
+    #[arg(long, default_value_t = 0)]
+    t: usize,
+    /// Output PNG.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// Runs `show`.
+pub fn run(a: ShowArgs) -> anyhow::Result<u8> {
+    let cfg = ShowConfig {
+        data: a.data,
+        layouts: a.layouts,
+        task_id: a.task_id,
+        t: a.t,
+        out: a.out,
+        sizes: SizeTable::embedded(),
+    };
+    run_show(&cfg).context("show")?;
+    eprintln!("show: wrote {}", cfg.out.display());
+    Ok(0)
+}

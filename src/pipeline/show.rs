@@ -1,0 +1,195 @@
+//! `show`: the eight views of one step side by side with their boxes,
+//! class labels and the goal direction — the picture a person checks first.
+
+use std::path::PathBuf;
+
+use image::{Rgb, RgbImage};
+
+use crate::alfred::source::{list_episodes, read_episode_full};
+use crate::alfred::traj::{Episode, Parsed};
+use crate::detect::oracle::OracleDetector;
+use crate::detect::Detector;
+use crate::geometry::{focal_px, wrap_deg};
+use crate::io::write_atomic;
+use crate::pipeline::labels::StageError;
+use crate::pipeline::panoramas::VIEWS;
+use crate::render::calibrate::view_camera;
+use crate::render::draw::{outline, png_bytes, rect, text, text_width};
+use crate::render::proxy::{class_color, ProxyRenderer};
+use crate::render::sizes::SizeTable;
+use crate::render::{Renderer, SIZE};
+use crate::replay::{goal_angle, goal_poses, replay};
+use crate::scene::{assemble, FloorPlans};
+
+/// A validated `show` configuration.
+pub struct ShowConfig {
+    /// json_2.1.0 root.
+    pub data: PathBuf,
+    /// Layouts folder.
+    pub layouts: PathBuf,
+    /// The episode.
+    pub task_id: String,
+    /// The step.
+    pub t: usize,
+    /// Output PNG.
+    pub out: PathBuf,
+    /// Size table.
+    pub sizes: SizeTable,
+}
+
+/// Errors of `show` beyond the stage's.
+#[derive(Debug, thiserror::Error)]
+pub enum ShowError {
+    /// Listing or writing failed.
+    #[error(transparent)]
+    Stage(#[from] StageError),
+    /// The episode or step cannot be shown.
+    #[error("{0}")]
+    Input(String),
+}
+
+fn find(cfg: &ShowConfig) -> Result<Episode, ShowError> {
+    let refs = list_episodes(&cfg.data, None).map_err(StageError::from)?;
+    // The trial folder is named after the task id; fall back to reading all.
+    let by_name = refs.iter().filter(|r| r.trial == cfg.task_id);
+    for r in by_name.chain(refs.iter().filter(|r| r.trial != cfg.task_id)) {
+        if let Ok(Parsed::Episode(ep)) = read_episode_full(r) {
+            if ep.task_id == cfg.task_id {
+                return Ok(*ep);
+            }
+        }
+    }
+    Err(ShowError::Input(format!(
+        "no episode with a plan and task_id {} under {}",
+        cfg.task_id,
+        cfg.data.display()
+    )))
+}
+
+/// Draws the picture and returns PNG bytes.
+pub fn picture(
+    ep: &Episode,
+    t: usize,
+    layouts: &std::path::Path,
+    sizes: &SizeTable,
+) -> Result<Vec<u8>, ShowError> {
+    if t >= ep.low.len() {
+        return Err(ShowError::Input(format!(
+            "t = {t} but episode {} has {} steps",
+            ep.task_id,
+            ep.low.len()
+        )));
+    }
+    let plans = FloorPlans::new(layouts);
+    let fp = plans.get(&ep.floor_plan);
+    let (layout, receptacles) = fp
+        .as_ref()
+        .as_ref()
+        .map_err(|e| ShowError::Input(e.clone()))?;
+    let scene = assemble(ep, receptacles, layout, sizes).map_err(ShowError::Input)?;
+    let (poses, last) = replay(ep);
+    let pose = poses[t];
+    let k = ep.low[t].high_idx;
+    let sub = &ep.subgoals[k];
+    let goal = sub
+        .is_nav()
+        .then(|| goal_angle(&pose, &goal_poses(ep, &poses, last)[k]));
+    let (cols, header) = (4u32, 44u32);
+    let s = SIZE as u32;
+    let mut img = RgbImage::from_pixel(cols * s, header + 2 * (s + 16), Rgb([255, 255, 255]));
+    let title = format!(
+        "{} T={} {} POSE ({:.2}, {:.2}) ROT {} HOR {}",
+        ep.task_id,
+        t,
+        sub.planner_action,
+        pose.x(),
+        pose.z(),
+        pose.rotation,
+        pose.horizon
+    );
+    text(&mut img, 6, 6, &title, 2, [0, 0, 0]);
+    let goal_text = match goal {
+        Some(g) => format!(
+            "GOAL {:.0} DEG {} , {:.2} M",
+            g.rel_deg.abs(),
+            if g.rel_deg >= 0.0 { "RIGHT" } else { "LEFT" },
+            g.dist
+        ),
+        None => "NOT A NAVIGATION STEP".to_string(),
+    };
+    text(&mut img, 6, 26, &goal_text, 2, [200, 30, 30]);
+    for view in 0..VIEWS {
+        let cam = view_camera(&pose, ep.init_y, view);
+        let frame = ProxyRenderer.render(&scene, &cam, true);
+        let dets = OracleDetector.detect(&scene, &frame);
+        let ox = (view as u32 % cols) * s;
+        let oy = header + (view as u32 / cols) * (s + 16);
+        let rgb = frame.rgb.as_ref().expect("asked for rgb");
+        for y in 0..s {
+            for x in 0..s {
+                let i = 3 * (y * s + x) as usize;
+                img.put_pixel(ox + x, oy + y, Rgb([rgb[i], rgb[i + 1], rgb[i + 2]]));
+            }
+        }
+        for d in &dets {
+            let c = class_color(&d.class).map(|v| v / 2);
+            let (x1, y1) = (ox as i64 + d.x1 as i64, oy as i64 + d.y1 as i64);
+            outline(
+                &mut img,
+                x1,
+                y1,
+                ox as i64 + d.x2 as i64,
+                oy as i64 + d.y2 as i64,
+                1,
+                c,
+            );
+            let label = d.class.to_uppercase();
+            rect(
+                &mut img,
+                x1,
+                y1,
+                text_width(&label, 1) + 2,
+                9,
+                [255, 255, 255],
+            );
+            text(&mut img, x1 + 1, y1 + 1, &label, 1, c);
+        }
+        let label = format!("VIEW {} ({} DEG)", view, 45 * view as u32);
+        text(
+            &mut img,
+            ox as i64 + 4,
+            (oy + s + 4) as i64,
+            &label,
+            1,
+            [0, 0, 0],
+        );
+        // The goal direction: a red line and arrow head where it falls inside this view.
+        if let Some(g) = goal {
+            let off = wrap_deg(g.rel_deg - 45.0 * view as f64);
+            if off.abs() < 30.0 {
+                let u = 150.0 + focal_px() * off.to_radians().tan();
+                let x = ox as i64 + u.round() as i64;
+                rect(&mut img, x - 1, oy as i64, 3, s as i64, [230, 20, 20]);
+                for k in 0..8 {
+                    rect(
+                        &mut img,
+                        x - k,
+                        oy as i64 + 8 + k,
+                        2 * k + 1,
+                        1,
+                        [230, 20, 20],
+                    );
+                }
+            }
+        }
+    }
+    Ok(png_bytes(&img))
+}
+
+/// Runs `show`.
+pub fn run(cfg: &ShowConfig) -> Result<(), ShowError> {
+    let ep = find(cfg)?;
+    let png = picture(&ep, cfg.t, &cfg.layouts, &cfg.sizes)?;
+    write_atomic(&cfg.out, &png).map_err(StageError::from)?;
+    Ok(())
+}
