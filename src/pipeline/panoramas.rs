@@ -92,13 +92,14 @@ pub fn episode_views(
 ) -> Vec<ViewRow> {
     let (poses, _) = replay(ep);
     let mut rows = Vec::new();
+    let mut frame = crate::render::Frame::empty(false);
     for (t, (a, pose)) in ep.low.iter().zip(&poses).enumerate() {
         if cfg.steps == Steps::Nav && !ep.subgoals[a.high_idx].is_nav() {
             continue;
         }
         for view in 0..VIEWS {
             let cam = view_camera(pose, ep.init_y, view);
-            let frame = cfg.renderer.render(scene, &cam, false);
+            cfg.renderer.render_into(scene, &cam, false, &mut frame);
             rows.push(ViewRow {
                 t: t as i32,
                 view: view as i8,

@@ -132,11 +132,28 @@ fn raster(cam: &Camera, tri: [[f64; 3]; 3], id: u32, over: u32, color: [u8; 3], 
         let start = iz_at(x0 as f64 + 0.5);
         let step = iz_at(x0 as f64 + 1.5) - start;
         let row = py * SIZE;
-        for (k, px) in (x0..=x1 as usize).enumerate() {
-            let iz = (start + step * k as f64) as f32;
-            let i = row + px;
-            if iz > t.inv_depth[i] || (over != 0 && t.instance[i] == over) {
-                t.inv_depth[i] = iz;
+        let mut iz = start;
+        if over == 0 && t.rgb.is_none() {
+            // The common case (no preview, no container): a tight loop.
+            let (depth, inst) = (
+                &mut t.inv_depth[row + x0..=row + x1 as usize],
+                &mut t.instance[row + x0..=row + x1 as usize],
+            );
+            for (d, n) in depth.iter_mut().zip(inst.iter_mut()) {
+                let z = iz as f32;
+                iz += step;
+                if z > *d {
+                    *d = z;
+                    *n = id;
+                }
+            }
+            continue;
+        }
+        for i in row + x0..=row + x1 as usize {
+            let z = iz as f32;
+            iz += step;
+            if z > t.inv_depth[i] || (over != 0 && t.instance[i] == over) {
+                t.inv_depth[i] = z;
                 t.instance[i] = id;
                 if let Some(rgb) = t.rgb.as_deref_mut() {
                     rgb[3 * i..3 * i + 3].copy_from_slice(&color);
@@ -169,14 +186,12 @@ impl Renderer for ProxyRenderer {
         "proxy"
     }
 
-    fn render(&self, scene: &Scene, cam: &Camera, rgb: bool) -> Frame {
-        let mut instance = vec![0u32; SIZE * SIZE];
-        let mut depth = vec![0f32; SIZE * SIZE];
-        let mut rgb_buf = rgb.then(|| vec![0u8; SIZE * SIZE * 3]);
+    fn render_into(&self, scene: &Scene, cam: &Camera, rgb: bool, frame: &mut Frame) {
+        frame.clear(rgb);
         let mut t = Target {
-            instance: &mut instance,
-            inv_depth: &mut depth,
-            rgb: rgb_buf.as_deref_mut(),
+            instance: &mut frame.instance,
+            inv_depth: &mut frame.inv_depth,
+            rgb: frame.rgb.as_deref_mut(),
         };
         let light = [0.35, 0.85, 0.4];
         for (k, o) in scene.objects.iter().enumerate() {
@@ -248,14 +263,6 @@ impl Renderer for ProxyRenderer {
                 }
             }
         }
-        for d in depth.iter_mut() {
-            *d = if *d > 0.0 { 1.0 / *d } else { f32::INFINITY };
-        }
-        Frame {
-            instance,
-            depth,
-            rgb: rgb_buf,
-        }
     }
 }
 
@@ -290,7 +297,7 @@ mod tests {
         let half = cam.f * 0.25 / 1.75;
         assert!((x1 as f64 - (150.0 - half)).abs() <= 1.0, "{x1}");
         assert!((x2 as f64 + 1.0 - (150.0 + half)).abs() <= 1.0, "{x2}");
-        assert!((fr.depth[150 * SIZE + 150] - 1.75).abs() < 1e-4);
+        assert!((fr.depth_at(150 * SIZE + 150) - 1.75).abs() < 1e-4);
         assert!(fr.rgb.unwrap()[3 * (150 * SIZE + 150)] > 0);
     }
 
