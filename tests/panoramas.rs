@@ -233,3 +233,59 @@ fn golden_show_picture() {
     assert_eq!(code, 1);
     assert!(err.contains("t = 999"), "{err}");
 }
+
+#[test]
+fn frames_as_mcap_for_foxglove() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    assert_eq!(panoramas(&a, &["--frames", "mcap", "--jobs", "1"]).0, 0);
+    assert_eq!(panoramas(&b, &["--frames", "mcap", "--jobs", "2"]).0, 0);
+    let file = "frames/valid_seen/trial_T20190906_190942_706186.mcap";
+    let bytes = std::fs::read(a.join(file)).unwrap();
+    assert_eq!(
+        bytes,
+        std::fs::read(b.join(file)).unwrap(),
+        "MCAP bytes depend on --jobs"
+    );
+    let mut topics = std::collections::BTreeMap::<String, (String, usize)>::new();
+    let mut last_time = 0;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let schema = m
+            .channel
+            .schema
+            .as_ref()
+            .map(|s| s.name.clone())
+            .unwrap_or_default();
+        topics
+            .entry(m.channel.topic.clone())
+            .or_insert((schema, 0))
+            .1 += 1;
+        assert_eq!(
+            m.log_time % 200_000_000,
+            0,
+            "log times come from the step index at 5 fps"
+        );
+        last_time = last_time.max(m.log_time);
+        if m.channel.topic == "/view_0/image" {
+            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+            assert_eq!(v["format"], "png");
+            use base64::Engine;
+            let png = base64::engine::general_purpose::STANDARD
+                .decode(v["data"].as_str().unwrap())
+                .unwrap();
+            assert_eq!(&png[..4], b"\x89PNG");
+        }
+    }
+    assert_eq!(topics["/view_0/image"].0, "foxglove.CompressedImage");
+    assert_eq!(topics["/view_7/boxes"].0, "foxglove.ImageAnnotations");
+    assert_eq!(topics["/tf"].0, "foxglove.FrameTransform");
+    assert_eq!(topics["/goal"].0, "foxglove.SceneUpdate");
+    let nav_steps = topics["/goal_angle"].1;
+    assert!(nav_steps > 10);
+    assert!(topics.values().all(|(_, n)| *n == nav_steps));
+    assert!(last_time > 0);
+    assert!(a
+        .join("frames/valid_unseen/trial_T20190908_113610_425142.mcap")
+        .exists());
+}

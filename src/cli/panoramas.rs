@@ -44,8 +44,9 @@ pub struct PanoramasArgs {
     /// Detector. Only `oracle` is built here.
     #[arg(long, default_value = "oracle", value_parser = ["oracle"])]
     detector: String,
-    /// Frames output. Only `none` is built here (MCAP is an open issue).
-    #[arg(long, default_value = "none", value_parser = ["none"])]
+    /// Frames: none, or mcap (one MCAP per episode under OUT/frames/<split>/
+    /// for Foxglove: the eight views, their boxes, the pose, the goal).
+    #[arg(long, default_value = "none", value_parser = ["none", "mcap"])]
     frames: String,
     /// A size table from `calibrate` [default: the committed one].
     #[arg(long)]
@@ -87,6 +88,7 @@ pub fn run(a: PanoramasArgs) -> anyhow::Result<u8> {
         jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
         episodes_per_shard: a.episodes_per_shard.max(1),
         progress: !a.quiet,
+        frames_mcap: a.frames == "mcap",
     };
     let s = run_stage(&cfg).context("panoramas")?;
     let r = &s.report;

@@ -1,6 +1,7 @@
 //! Files at the edges: Parquet shards, the manifest, staged output folders.
 
 pub mod manifest;
+pub mod mcap;
 pub mod outdir;
 pub mod parquet;
 

@@ -68,6 +68,8 @@ pub struct PanoramasConfig {
     pub episodes_per_shard: usize,
     /// Progress bar.
     pub progress: bool,
+    /// Write one MCAP per episode under `OUT/frames/<split>/`.
+    pub frames_mcap: bool,
 }
 
 /// One view's row.
@@ -84,32 +86,54 @@ pub struct ViewRow {
     pub detections: Vec<Detection>,
 }
 
-/// The panorama rows of one episode.
+/// The panorama rows of one episode; with `mcap`, also writes its frames.
 pub fn episode_views(
     ep: &Episode,
     cfg: &PanoramasConfig,
     scene: &crate::scene::Scene,
-) -> Vec<ViewRow> {
-    let (poses, _) = replay(ep);
+    mut mcap: Option<&mut crate::io::mcap::EpisodeMcap>,
+) -> Result<Vec<ViewRow>, IoError> {
+    let (poses, last) = replay(ep);
+    let goals = crate::replay::goal_poses(ep, &poses, last);
+    let rgb = mcap.is_some();
     let mut rows = Vec::new();
-    let mut frame = crate::render::Frame::empty(false);
+    let mut frame = crate::render::Frame::empty(rgb);
     for (t, (a, pose)) in ep.low.iter().zip(&poses).enumerate() {
-        if cfg.steps == Steps::Nav && !ep.subgoals[a.high_idx].is_nav() {
+        let nav = ep.subgoals[a.high_idx].is_nav();
+        if cfg.steps == Steps::Nav && !nav {
             continue;
         }
+        let mut views = Vec::new();
         for view in 0..VIEWS {
             let cam = view_camera(pose, ep.init_y, view);
-            cfg.renderer.render_into(scene, &cam, false, &mut frame);
+            cfg.renderer.render_into(scene, &cam, rgb, &mut frame);
+            let detections = cfg.detector.detect(scene, &frame);
+            if let (true, Some(buf)) = (rgb, &frame.rgb) {
+                let img = image::RgbImage::from_raw(300, 300, buf.clone()).expect("300 x 300 RGB");
+                views.push((crate::render::draw::png_bytes(&img), detections.clone()));
+            }
             rows.push(ViewRow {
                 t: t as i32,
                 view: view as i8,
                 view_rotation: (pose.rotation + 45 * view as i32) % 360,
                 horizon: pose.horizon,
-                detections: cfg.detector.detect(scene, &frame),
+                detections,
             });
         }
+        if let Some(m) = mcap.as_deref_mut() {
+            let goal = nav.then(|| {
+                let g = crate::replay::goal_angle(pose, &goals[a.high_idx]);
+                (g.rel_deg, g.dist)
+            });
+            m.write_step(&crate::io::mcap::StepFrames {
+                t,
+                pose: ([pose.x(), ep.init_y, pose.z()], pose.rotation as f64),
+                goal,
+                views,
+            })?;
+        }
     }
-    rows
+    Ok(rows)
 }
 
 /// The rows as a `panoramas` batch.
@@ -156,7 +180,12 @@ enum Work {
     Done(String, RecordBatch, usize),
 }
 
-fn work(r: &EpisodeRef, cfg: &PanoramasConfig, plans: &FloorPlans) -> Work {
+fn work(
+    r: &EpisodeRef,
+    cfg: &PanoramasConfig,
+    plans: &FloorPlans,
+    frames_dir: Option<&std::path::Path>,
+) -> Work {
     let ep = match read_episode_full(r) {
         Err(e) => return Work::Rejected(e),
         Ok(Parsed::NoPlan { task_id, .. }) => return Work::Skipped(Reason::NoPlan, task_id),
@@ -184,7 +213,33 @@ fn work(r: &EpisodeRef, cfg: &PanoramasConfig, plans: &FloorPlans) -> Work {
             })
         }
     };
-    let rows = episode_views(&ep, cfg, &scene);
+    let io_err = |e: IoError| {
+        Work::Rejected(Rejection {
+            reason: Reason::Unreadable,
+            detail: format!("writing frames: {e}"),
+        })
+    };
+    let mut mcap = match frames_dir {
+        Some(dir) => {
+            let path = dir
+                .join(crate::io::sanitize_file_name(&r.split))
+                .join(format!("{}.mcap", crate::io::sanitize_file_name(&r.trial)));
+            match crate::io::mcap::EpisodeMcap::create(&path) {
+                Ok(m) => Some(m),
+                Err(e) => return io_err(e),
+            }
+        }
+        None => None,
+    };
+    let rows = match episode_views(&ep, cfg, &scene, mcap.as_mut()) {
+        Ok(rows) => rows,
+        Err(e) => return io_err(e),
+    };
+    if let Some(m) = mcap {
+        if let Err(e) = m.finish() {
+            return io_err(e);
+        }
+    }
     Work::Done(
         ep.task_id.clone(),
         views_batch(&r.split, &ep.task_id, &rows),
@@ -217,6 +272,7 @@ pub fn run(cfg: &PanoramasConfig) -> Result<PanoramasSummary, StageError> {
         cfg.episodes_per_shard,
     )?;
     let plans = FloorPlans::new(&cfg.layouts);
+    let frames_dir = cfg.frames_mcap.then(|| staging.table_dir("frames"));
     let pb = progress::bar(refs.len() as u64, "panoramas", cfg.progress);
     let mut report = RunReport::default();
     let mut seen: HashSet<String> = HashSet::new();
@@ -225,7 +281,7 @@ pub fn run(cfg: &PanoramasConfig) -> Result<PanoramasSummary, StageError> {
     ordered_map(
         &refs,
         cfg.jobs,
-        |r| work(r, cfg, &plans),
+        |r| work(r, cfg, &plans, frames_dir.as_deref()),
         |w| -> Result<(), StageError> {
             let r = &refs[index];
             index += 1;
@@ -271,7 +327,13 @@ pub fn run(cfg: &PanoramasConfig) -> Result<PanoramasSummary, StageError> {
     )?;
     pb.finish_and_clear();
     let outputs = writer.finish()?;
-    staging.commit(&["panoramas"])?;
+    if cfg.frames_mcap {
+        std::fs::create_dir_all(staging.table_dir("frames"))
+            .map_err(|e| IoError::file(&cfg.out, e))?;
+        staging.commit(&["panoramas", "frames"])?;
+    } else {
+        staging.commit(&["panoramas"])?;
+    }
     let seconds = start.elapsed().as_secs_f64();
     let entry = json!({
         "version": env!("CARGO_PKG_VERSION"),
@@ -283,6 +345,7 @@ pub fn run(cfg: &PanoramasConfig) -> Result<PanoramasSummary, StageError> {
             "steps": if cfg.steps == Steps::Nav { "nav" } else { "all" },
             "renderer": cfg.renderer.name(),
             "detector": cfg.detector.name(),
+            "frames": if cfg.frames_mcap { "mcap" } else { "none" },
             "size_table": cfg.sizes.source,
             "jobs": cfg.jobs,
         },
