@@ -288,38 +288,37 @@ pub fn run(cfg: &PanoramasConfig) -> Result<PanoramasSummary, StageError> {
             report.read += 1;
             pb.inc(1);
             let print = |line: String| pb.suspend(|| eprintln!("{line}"));
+            // The first episode of a task_id in path order wins.
+            let id = match &w {
+                Work::Rejected(_) => None,
+                Work::Skipped(_, id) | Work::Done(id, ..) => Some(id.clone()),
+            };
+            if let Some(id) = id.filter(|id| !seen.insert(id.clone())) {
+                let detail = format!("task_id {id} was already read from an earlier episode");
+                report.record(
+                    &r.path,
+                    &Rejection {
+                        reason: Reason::DuplicateTaskId,
+                        detail,
+                    },
+                    print,
+                );
+                return Ok(());
+            }
             match w {
                 Work::Rejected(e) => report.record(&r.path, &e, print),
-                Work::Skipped(reason, id) => {
-                    if !seen.insert(id.clone()) {
-                        let e = Rejection {
-                            reason: Reason::DuplicateTaskId,
-                            detail: format!("task_id {id} was already read"),
-                        };
-                        report.record(&r.path, &e, print);
-                    } else {
-                        report.record(
-                            &r.path,
-                            &Rejection {
-                                reason,
-                                detail: String::new(),
-                            },
-                            print,
-                        );
-                    }
-                }
-                Work::Done(id, batch, n) => {
-                    if !seen.insert(id.clone()) {
-                        let e = Rejection {
-                            reason: Reason::DuplicateTaskId,
-                            detail: format!("task_id {id} was already read"),
-                        };
-                        report.record(&r.path, &e, print);
-                    } else {
-                        writer.write_episode(&batch)?;
-                        report.written += 1;
-                        views += n as u64;
-                    }
+                Work::Skipped(reason, _) => report.record(
+                    &r.path,
+                    &Rejection {
+                        reason,
+                        detail: String::new(),
+                    },
+                    print,
+                ),
+                Work::Done(_, batch, n) => {
+                    writer.write_episode(&batch)?;
+                    report.written += 1;
+                    views += n as u64;
                 }
             }
             Ok(())
