@@ -660,10 +660,6 @@ fn json_rejection(e: JsonError, text: &str) -> Rejection {
     }
 }
 
-fn bad_field(e: JsonError, text: &str) -> Rejection {
-    json_rejection(e, text)
-}
-
 /// Parses and validates the bytes of one `traj_data.json`, reading what
 /// the labels and the evaluation need (not the scene's objects: see
 /// [`parse_full`]).
@@ -685,7 +681,7 @@ fn parse_with(bytes: &[u8], full: bool) -> Result<Parsed, Rejection> {
         )
     })?;
     let raw = read_traj(text, full).map_err(|e| json_rejection(e, text))?;
-    let field = |v: Option<String>, name: &str| need(v, name).map_err(|e| bad_field(e, text));
+    let field = |v: Option<String>, name: &str| need(v, name).map_err(|e| json_rejection(e, text));
     let task_id = field(raw.task_id, "task_id")?;
     if !valid_task_id(&task_id) {
         return Err(Rejection::new(
@@ -694,8 +690,8 @@ fn parse_with(bytes: &[u8], full: bool) -> Result<Parsed, Rejection> {
         ));
     }
     let floor_plan = field(raw.floor_plan, "scene.floor_plan")?;
-    let ia = need(raw.init, "scene.init_action").map_err(|e| bad_field(e, text))?;
-    let num = |v: Option<f64>, name: &str| need(v, name).map_err(|e| bad_field(e, text));
+    let ia = need(raw.init, "scene.init_action").map_err(|e| json_rejection(e, text))?;
+    let num = |v: Option<f64>, name: &str| need(v, name).map_err(|e| json_rejection(e, text));
     let (x, y, z) = (
         num(ia.x, "scene.init_action.x")?,
         num(ia.y, "scene.init_action.y")?,
@@ -705,7 +701,7 @@ fn parse_with(bytes: &[u8], full: bool) -> Result<Parsed, Rejection> {
         num(ia.rotation, "scene.init_action.rotation")?,
         num(ia.horizon, "scene.init_action.horizon")?,
     );
-    let anns = need(raw.anns, "turk_annotations.anns").map_err(|e| bad_field(e, text))?;
+    let anns = need(raw.anns, "turk_annotations.anns").map_err(|e| json_rejection(e, text))?;
     check_coord("scene.init_action.x", x)?;
     check_coord("scene.init_action.z", z)?;
     if !y.is_finite() {
@@ -730,11 +726,12 @@ fn parse_with(bytes: &[u8], full: bool) -> Result<Parsed, Rejection> {
         });
     };
     let task_type = field(raw.task_type, "task_type")?;
-    let mut high = need(plan.high_pddl, "plan.high_pddl").map_err(|e| bad_field(e, text))?;
-    let low_actions = need(plan.low_actions, "plan.low_actions").map_err(|e| bad_field(e, text))?;
+    let mut high = need(plan.high_pddl, "plan.high_pddl").map_err(|e| json_rejection(e, text))?;
+    let low_actions =
+        need(plan.low_actions, "plan.low_actions").map_err(|e| json_rejection(e, text))?;
     for (k, h) in high.iter().enumerate() {
         if h.planner_action.is_none() || h.discrete_action.is_none() {
-            return Err(bad_field(
+            return Err(json_rejection(
                 JsonError::Type { msg: format!("plan.high_pddl[{k}]: missing planner_action.action or discrete_action.action") },
                 text,
             ));

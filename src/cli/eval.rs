@@ -93,12 +93,12 @@ pub fn run(a: EvalArgs) -> anyhow::Result<u8> {
             .unwrap_or_default(),
         out: a.out,
         jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
-        progress: true,
     };
     let s = run_eval(&cfg).context("eval")?;
     eprintln!(
-        "eval: {} lines read, {} units scored ({} left out: {}) in {:.2} s ({:.3} s scoring); metrics in {}/metrics.md",
+        "eval: {} lines read, {} units, {} scored ({} left out: {}) in {:.2} s ({:.3} s scoring); metrics in {}/metrics.md",
         s.report.read,
+        s.units,
         s.report.written,
         s.report.errors.len() as u64 + s.report.skipped.values().sum::<u64>(),
         crate::pipeline::report::RunReport::counts_text(&s.report.skipped),
@@ -106,7 +106,6 @@ pub fn run(a: EvalArgs) -> anyhow::Result<u8> {
         s.scoring_seconds,
         cfg.out.display()
     );
-    let _ = s.units;
     Ok(s.report.exit_code())
 }
 

@@ -82,8 +82,14 @@ pub fn run(a: PanoramasArgs) -> anyhow::Result<u8> {
         } else {
             Steps::Nav
         },
-        renderer: Box::new(ProxyRenderer),
-        detector: Box::new(OracleDetector),
+        renderer: match a.renderer.as_str() {
+            "proxy" => Box::new(ProxyRenderer),
+            other => anyhow::bail!("renderer {other} is not built here"),
+        },
+        detector: match a.detector.as_str() {
+            "oracle" => Box::new(OracleDetector),
+            other => anyhow::bail!("detector {other} is not built here"),
+        },
         sizes,
         jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
         episodes_per_shard: a.episodes_per_shard.max(1),
@@ -103,6 +109,5 @@ pub fn run(a: PanoramasArgs) -> anyhow::Result<u8> {
         r.rejected.values().sum::<u64>(),
         crate::pipeline::report::RunReport::counts_text(&r.rejected),
     );
-    let _ = (&a.renderer, &a.detector, &a.frames, s.outputs.len());
     Ok(r.exit_code())
 }

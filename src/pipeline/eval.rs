@@ -40,8 +40,6 @@ pub struct EvalConfig {
     pub out: PathBuf,
     /// Worker threads.
     pub jobs: usize,
-    /// Progress bars.
-    pub progress: bool,
 }
 
 /// Every episode with a plan in the data tree, by task id, and the cells
@@ -280,8 +278,7 @@ pub fn run(cfg: &EvalConfig) -> Result<EvalSummary, StageError> {
                 let mut field = DistanceField::new(layout, nav_jobs[g].target);
                 for job in &nav_jobs[g..end] {
                     let r = &records[job.row];
-                    let (split, ep) = &index.episodes[&r.task_id];
-                    let _ = split;
+                    let (_, ep) = &index.episodes[&r.task_id];
                     let k = r.subgoal_idx.expect("subgoal unit");
                     let (poses, last) = replay(ep);
                     let (start_t, _) = subgoal_spans(ep)[k];

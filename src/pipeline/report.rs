@@ -6,7 +6,7 @@ use std::path::Path;
 
 use serde_json::{json, Value};
 
-use crate::alfred::traj::{Reason, Rejection};
+use crate::alfred::traj::Rejection;
 
 /// Exit code of a clean run.
 pub const EXIT_OK: u8 = 0;
@@ -107,14 +107,10 @@ impl RunReport {
     }
 }
 
-/// Whether a reason is a rejection that turns into exit code 3.
-pub fn is_rejection(r: Reason) -> bool {
-    !r.is_expected()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::alfred::traj::Reason;
 
     #[test]
     fn expected_skips_keep_exit_zero() {
