@@ -458,6 +458,16 @@ pub struct Rejection {
 }
 
 impl Rejection {
+    /// An expected skip (no detail).
+    pub fn expected(reason: Reason) -> Rejection {
+        Rejection {
+            reason,
+            detail: String::new(),
+        }
+    }
+}
+
+impl Rejection {
     fn new(reason: Reason, detail: impl Into<String>) -> Self {
         Rejection {
             reason,

@@ -7,7 +7,7 @@ use anyhow::Context;
 use clap::Args;
 
 use crate::eval::rollout::Mode;
-use crate::pipeline::eval::{run as run_eval, EvalConfig};
+use crate::pipeline::eval::{run as run_eval, EvalConfig, EvalSummary};
 use crate::pipeline::rollouts::{run as run_rollouts, Policy, RolloutsConfig};
 
 /// Score stored rollouts with ALFRED's metrics, without a simulator.
@@ -59,43 +59,49 @@ fn read_grid(path: &PathBuf) -> anyhow::Result<HashMap<String, Vec<(i32, i32)>>>
         .collect())
 }
 
-/// Runs `eval`.
-pub fn run(a: EvalArgs) -> anyhow::Result<u8> {
-    if !a.name.is_empty() && a.name.len() != a.rollouts.len() {
-        anyhow::bail!(
-            "{} --name given for {} --rollouts files: give one per file or none",
-            a.name.len(),
-            a.rollouts.len()
-        );
+impl EvalArgs {
+    pub(crate) fn config(self) -> anyhow::Result<EvalConfig> {
+        let a = self;
+        if !a.name.is_empty() && a.name.len() != a.rollouts.len() {
+            anyhow::bail!(
+                "{} --name given for {} --rollouts files: give one per file or none",
+                a.name.len(),
+                a.rollouts.len()
+            );
+        }
+        let rollouts = a
+            .rollouts
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let name = a.name.get(i).cloned().unwrap_or_else(|| {
+                    p.file_stem()
+                        .map(|s| s.to_string_lossy().into_owned())
+                        .unwrap_or_else(|| format!("set{i}"))
+                });
+                (name, p.clone())
+            })
+            .collect();
+        let cfg = EvalConfig {
+            data: a.data,
+            layouts: a.layouts,
+            rollouts,
+            grid: a
+                .grid
+                .as_ref()
+                .map(read_grid)
+                .transpose()?
+                .unwrap_or_default(),
+            out: a.out,
+            jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
+        };
+        Ok(cfg)
     }
-    let rollouts = a
-        .rollouts
-        .iter()
-        .enumerate()
-        .map(|(i, p)| {
-            let name = a.name.get(i).cloned().unwrap_or_else(|| {
-                p.file_stem()
-                    .map(|s| s.to_string_lossy().into_owned())
-                    .unwrap_or_else(|| format!("set{i}"))
-            });
-            (name, p.clone())
-        })
-        .collect();
-    let cfg = EvalConfig {
-        data: a.data,
-        layouts: a.layouts,
-        rollouts,
-        grid: a
-            .grid
-            .as_ref()
-            .map(read_grid)
-            .transpose()?
-            .unwrap_or_default(),
-        out: a.out,
-        jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
-    };
-    let s = run_eval(&cfg).context("eval")?;
-    eprintln!(
+}
+
+/// The line printed after an `eval` run.
+pub fn eval_summary_text(s: &EvalSummary, cfg: &EvalConfig) -> String {
+    format!(
         "eval: {} lines read, {} units, {} scored ({} left out: {}) in {:.2} s ({:.3} s scoring); metrics in {}/metrics.md",
         s.report.read,
         s.units,
@@ -105,7 +111,14 @@ pub fn run(a: EvalArgs) -> anyhow::Result<u8> {
         s.seconds,
         s.scoring_seconds,
         cfg.out.display()
-    );
+    )
+}
+
+/// Runs `eval`.
+pub fn run(a: EvalArgs) -> anyhow::Result<u8> {
+    let cfg = a.config()?;
+    let s = run_eval(&cfg).context("eval")?;
+    eprintln!("{}", eval_summary_text(&s, &cfg));
     Ok(s.report.exit_code())
 }
 
@@ -138,28 +151,41 @@ pub struct RolloutsArgs {
     /// Worker threads [default: all cores].
     #[arg(long)]
     jobs: Option<usize>,
+    /// Process shard I of N (0-based) of the episodes; writes
+    /// OUT with a `.shard-IIIII-of-NNNNN` suffix before the extension.
+    #[arg(long, value_parser = super::labels::parse_shard)]
+    shard: Option<crate::pipeline::shard::Shard>,
+}
+
+impl RolloutsArgs {
+    pub(crate) fn config(self) -> anyhow::Result<RolloutsConfig> {
+        let a = self;
+        let mode = match a.mode.as_str() {
+            "subgoal" => Mode::Subgoal,
+            "teacher_forced" => Mode::TeacherForced,
+            m => anyhow::bail!("unknown mode '{m}': use subgoal or teacher_forced"),
+        };
+        Ok(RolloutsConfig {
+            data: a.data,
+            splits: a.splits.as_deref().map(super::comma_list),
+            policy: Policy::parse(&a.policy).map_err(anyhow::Error::msg)?,
+            mode,
+            out: a.out,
+            jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
+            shard: a.shard,
+            tmp_dir: None,
+        })
+    }
 }
 
 /// Runs `rollouts`.
 pub fn run_rollouts_cmd(a: RolloutsArgs) -> anyhow::Result<u8> {
-    let mode = match a.mode.as_str() {
-        "subgoal" => Mode::Subgoal,
-        "teacher_forced" => Mode::TeacherForced,
-        m => anyhow::bail!("unknown mode '{m}': use subgoal or teacher_forced"),
-    };
-    let cfg = RolloutsConfig {
-        data: a.data,
-        splits: a.splits.as_deref().map(super::comma_list),
-        policy: Policy::parse(&a.policy).map_err(anyhow::Error::msg)?,
-        mode,
-        out: a.out,
-        jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
-    };
+    let cfg = a.config()?;
     let (report, n) = run_rollouts(&cfg).context("rollouts")?;
     eprintln!(
         "rollouts: {n} records from {} episodes to {}",
         report.written,
-        cfg.out.display()
+        cfg.out_file().display()
     );
     Ok(report.exit_code())
 }

@@ -7,6 +7,7 @@ use clap::Args;
 
 use crate::alfred::task::TaskFilter;
 use crate::pipeline::labels::{run as run_stage, LabelsConfig};
+use crate::pipeline::shard::Shard;
 
 /// Replay every expert trajectory and write goal-angle labels.
 ///
@@ -42,13 +43,24 @@ pub struct LabelsArgs {
     /// `tokens` column to steps (empty on non-navigation steps).
     #[arg(long)]
     panoramas: Option<PathBuf>,
+    /// Process shard I of N (0-based) of the episodes: a contiguous 1/N of
+    /// the sorted list. Files are named shard-IIIII-of-NNNNN.part-….parquet
+    /// beside the other shards' in the same folders, and the union of the N
+    /// shards, in file-name order, is the unsharded table row for row.
+    #[arg(long, value_parser = parse_shard)]
+    shard: Option<Shard>,
     /// No progress bar.
     #[arg(long, short)]
     quiet: bool,
 }
 
+/// clap's parser for `--shard I/N`.
+pub fn parse_shard(s: &str) -> Result<Shard, String> {
+    Shard::parse(s)
+}
+
 impl LabelsArgs {
-    fn config(self) -> anyhow::Result<LabelsConfig> {
+    pub(crate) fn config(self) -> anyhow::Result<LabelsConfig> {
         let task = TaskFilter::parse(&self.task).map_err(anyhow::Error::msg)?;
         Ok(LabelsConfig {
             data: self.data,
@@ -59,6 +71,7 @@ impl LabelsArgs {
             episodes_per_shard: self.episodes_per_shard as usize,
             progress: !self.quiet,
             panoramas: self.panoramas,
+            shard: self.shard,
         })
     }
 }

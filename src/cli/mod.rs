@@ -5,6 +5,7 @@ pub mod calibrate;
 pub mod eval;
 pub mod labels;
 pub mod panoramas;
+pub mod run;
 pub mod schema;
 pub mod show;
 
@@ -32,6 +33,7 @@ enum Command {
     Calibrate(calibrate::CalibrateArgs),
     Eval(eval::EvalArgs),
     Rollouts(eval::RolloutsArgs),
+    Run(run::RunArgs),
     Show(show::ShowArgs),
     Schema(schema::SchemaArgs),
 }
@@ -52,6 +54,7 @@ pub fn main() -> ExitCode {
         Command::Calibrate(a) => calibrate::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Rollouts(a) => eval::run_rollouts_cmd(a),
+        Command::Run(a) => run::run(a),
         Command::Show(a) => show::run(a),
         Command::Schema(a) => schema::run(a),
     };

@@ -7,7 +7,8 @@ use clap::Args;
 
 use crate::alfred::task::TaskFilter;
 use crate::detect::oracle::OracleDetector;
-use crate::pipeline::panoramas::{run as run_stage, PanoramasConfig, Steps};
+use crate::pipeline::panoramas::{run as run_stage, PanoramasConfig, PanoramasSummary, Steps};
+use crate::pipeline::report::RunReport;
 use crate::render::proxy::ProxyRenderer;
 use crate::render::sizes::SizeTable;
 
@@ -57,57 +58,73 @@ pub struct PanoramasArgs {
     /// Episodes per Parquet shard.
     #[arg(long, default_value_t = 1000)]
     episodes_per_shard: usize,
+    /// Process shard I of N (0-based) of the episodes (see `labels --help`).
+    #[arg(long, value_parser = super::labels::parse_shard)]
+    shard: Option<crate::pipeline::shard::Shard>,
     /// No progress bar.
     #[arg(long, short)]
     quiet: bool,
 }
 
-/// Runs `panoramas`.
-pub fn run(a: PanoramasArgs) -> anyhow::Result<u8> {
-    let sizes = match &a.sizes {
-        Some(p) => serde_json::from_str(
-            &std::fs::read_to_string(p).with_context(|| p.display().to_string())?,
-        )
-        .with_context(|| format!("{}: not a size table", p.display()))?,
-        None => SizeTable::embedded(),
-    };
-    let cfg = PanoramasConfig {
-        data: a.data,
-        layouts: a.layouts,
-        out: a.out,
-        task: TaskFilter::parse(&a.task).map_err(anyhow::Error::msg)?,
-        splits: a.splits.as_deref().map(super::comma_list),
-        steps: if a.steps == "all" {
-            Steps::All
-        } else {
-            Steps::Nav
-        },
-        renderer: match a.renderer.as_str() {
-            "proxy" => Box::new(ProxyRenderer),
-            other => anyhow::bail!("renderer {other} is not built here"),
-        },
-        detector: match a.detector.as_str() {
-            "oracle" => Box::new(OracleDetector),
-            other => anyhow::bail!("detector {other} is not built here"),
-        },
-        sizes,
-        jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
-        episodes_per_shard: a.episodes_per_shard.max(1),
-        progress: !a.quiet,
-        frames_mcap: a.frames == "mcap",
-    };
-    let s = run_stage(&cfg).context("panoramas")?;
+impl PanoramasArgs {
+    pub(crate) fn config(self) -> anyhow::Result<PanoramasConfig> {
+        let a = self;
+        let sizes = match &a.sizes {
+            Some(p) => serde_json::from_str(
+                &std::fs::read_to_string(p).with_context(|| p.display().to_string())?,
+            )
+            .with_context(|| format!("{}: not a size table", p.display()))?,
+            None => SizeTable::embedded(),
+        };
+        Ok(PanoramasConfig {
+            data: a.data,
+            layouts: a.layouts,
+            out: a.out,
+            task: TaskFilter::parse(&a.task).map_err(anyhow::Error::msg)?,
+            splits: a.splits.as_deref().map(super::comma_list),
+            steps: if a.steps == "all" {
+                Steps::All
+            } else {
+                Steps::Nav
+            },
+            renderer: match a.renderer.as_str() {
+                "proxy" => Box::new(ProxyRenderer),
+                other => anyhow::bail!("renderer {other} is not built here"),
+            },
+            detector: match a.detector.as_str() {
+                "oracle" => Box::new(OracleDetector),
+                other => anyhow::bail!("detector {other} is not built here"),
+            },
+            sizes,
+            jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
+            episodes_per_shard: a.episodes_per_shard.max(1),
+            progress: !a.quiet,
+            frames_mcap: a.frames == "mcap",
+            shard: a.shard,
+        })
+    }
+}
+
+/// The line printed after a `panoramas` run.
+pub fn summary_text(s: &PanoramasSummary) -> String {
     let r = &s.report;
-    eprintln!(
+    format!(
         "panoramas: read {} episodes, wrote {} ({} views, {:.0} views/s) in {:.2} s; skipped {}; rejected {} ({})",
         r.read,
         r.written,
         s.views,
         s.views as f64 / s.seconds.max(1e-9),
         s.seconds,
-        crate::pipeline::report::RunReport::counts_text(&r.skipped),
+        RunReport::counts_text(&r.skipped),
         r.rejected.values().sum::<u64>(),
-        crate::pipeline::report::RunReport::counts_text(&r.rejected),
-    );
-    Ok(r.exit_code())
+        RunReport::counts_text(&r.rejected),
+    )
+}
+
+/// Runs `panoramas`.
+pub fn run(a: PanoramasArgs) -> anyhow::Result<u8> {
+    let cfg = a.config()?;
+    let s = run_stage(&cfg).context("panoramas")?;
+    eprintln!("{}", summary_text(&s));
+    Ok(s.report.exit_code())
 }

@@ -29,16 +29,23 @@ pub struct ShowArgs {
     out: PathBuf,
 }
 
+impl ShowArgs {
+    pub(crate) fn config(self) -> ShowConfig {
+        ShowConfig {
+            data: self.data,
+            layouts: self.layouts,
+            task_id: self.task_id,
+            t: self.t,
+            out: self.out,
+            sizes: SizeTable::embedded(),
+            tmp_dir: None,
+        }
+    }
+}
+
 /// Runs `show`.
 pub fn run(a: ShowArgs) -> anyhow::Result<u8> {
-    let cfg = ShowConfig {
-        data: a.data,
-        layouts: a.layouts,
-        task_id: a.task_id,
-        t: a.t,
-        out: a.out,
-        sizes: SizeTable::embedded(),
-    };
+    let cfg = a.config();
     run_show(&cfg).context("show")?;
     eprintln!("show: wrote {}", cfg.out.display());
     Ok(0)

@@ -46,7 +46,8 @@ pub fn update_stage(out: &Path, stage: &str, entry: Value) -> Result<(), IoError
         .insert(stage.to_string(), entry);
     let mut text = serde_json::to_vec_pretty(&Value::Object(root)).expect("JSON serialises");
     text.push(b'\n');
-    super::write_atomic(&path, &text)
+    let tmp = out.join(super::outdir::STATE_DIR).join("tmp");
+    super::write_atomic_in(&path, &text, Some(&tmp))
 }
 
 /// Reads `OUT/manifest.json` (for tests and for later stages).

@@ -57,6 +57,14 @@ impl IoError {
 /// Writes `bytes` to `path` through a temporary file in the same folder and
 /// a rename, so readers never see a half-written file.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
+    write_atomic_in(path, bytes, None)
+}
+
+/// As [`write_atomic`], with the temporary file in `tmp_dir` (an output
+/// root's `.state/tmp/`, so a killed run leaves nothing beside the outputs);
+/// falls back to the file's own folder when `tmp_dir` is on another file
+/// system.
+pub fn write_atomic_in(path: &Path, bytes: &[u8], tmp_dir: Option<&Path>) -> Result<(), IoError> {
     use std::io::Write;
     let dir = path.parent().unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir).map_err(|e| IoError::file(dir, e))?;
@@ -64,11 +72,27 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    let mut f = std::fs::File::create(&tmp).map_err(|e| IoError::file(&tmp, e))?;
-    f.write_all(bytes).map_err(|e| IoError::file(&tmp, e))?;
-    f.sync_all().map_err(|e| IoError::file(&tmp, e))?;
-    drop(f);
+    let write = |tmp: &Path| -> Result<(), IoError> {
+        let mut f = std::fs::File::create(tmp).map_err(|e| IoError::file(tmp, e))?;
+        f.write_all(bytes).map_err(|e| IoError::file(tmp, e))?;
+        f.sync_all().map_err(|e| IoError::file(tmp, e))?;
+        Ok(())
+    };
+    let tmp_name = format!(".{name}.tmp-{}", std::process::id());
+    if let Some(t) = tmp_dir {
+        std::fs::create_dir_all(t).map_err(|e| IoError::file(t, e))?;
+        let tmp = t.join(&tmp_name);
+        write(&tmp)?;
+        match std::fs::rename(&tmp, path) {
+            Ok(()) => return Ok(()),
+            Err(e) if e.kind() == std::io::ErrorKind::CrossesDevices => {
+                let _ = std::fs::remove_file(&tmp);
+            }
+            Err(e) => return Err(IoError::file(path, e)),
+        }
+    }
+    let tmp = dir.join(&tmp_name);
+    write(&tmp)?;
     std::fs::rename(&tmp, path).map_err(|e| IoError::file(path, e))
 }
 

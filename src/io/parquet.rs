@@ -105,6 +105,7 @@ pub struct ShardedWriter {
     current: Option<(FileWriter, PathBuf, u64)>,
     episodes_in_shard: usize,
     done: Vec<(PathBuf, u64, String)>,
+    suffix: Option<String>,
 }
 
 impl ShardedWriter {
@@ -124,7 +125,16 @@ impl ShardedWriter {
             current: None,
             episodes_in_shard: 0,
             done: Vec::new(),
+            suffix: None,
         })
+    }
+
+    /// Names the files `<tag>.part-IIIII-of-NNNNN.parquet`, the files of one
+    /// shard of a sharded run (`shard-00001-of-00004.part-00000-of-00002.parquet`):
+    /// sorted by name, the shards' files list the episodes in order.
+    pub fn with_shard(mut self, suffix: Option<String>) -> Self {
+        self.suffix = suffix;
+        self
     }
 
     fn open(&mut self) -> Result<(), IoError> {
@@ -192,7 +202,10 @@ impl ShardedWriter {
         let n = self.done.len();
         let mut out = Vec::with_capacity(n);
         for (i, (tmp, rows, sha)) in self.done.into_iter().enumerate() {
-            let name = shard_name(i, n);
+            let name = match &self.suffix {
+                Some(tag) => format!("{tag}.{}", shard_name(i, n)),
+                None => shard_name(i, n),
+            };
             let dest = self.dir.join(&name);
             std::fs::rename(&tmp, &dest).map_err(|e| IoError::file(&dest, e))?;
             out.push(OutputFile {

@@ -15,6 +15,7 @@ use arrow::datatypes::{Int16Type, Int32Type, Int8Type};
 use crate::detect::Detection;
 use crate::geometry::FOV_DEG;
 use crate::io::IoError;
+use crate::pipeline::shard::Shard;
 
 /// One spatial token.
 #[derive(Debug, Clone, PartialEq)]
@@ -91,6 +92,12 @@ pub struct PanoramaIndex {
 impl PanoramaIndex {
     /// Reads every shard of `dir` (the `OUT/panoramas` folder).
     pub fn load(dir: &Path) -> Result<PanoramaIndex, IoError> {
+        Self::load_shard(dir, None)
+    }
+
+    /// Reads `dir`; with a shard, only that shard's files when there are any
+    /// (the other shards' files may be replaced while this one reads).
+    pub fn load_shard(dir: &Path, shard: Option<Shard>) -> Result<PanoramaIndex, IoError> {
         use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
         let mut files: Vec<_> = std::fs::read_dir(dir)
             .map_err(|e| IoError::file(dir, e))?
@@ -98,6 +105,16 @@ impl PanoramaIndex {
             .filter(|p| p.extension().is_some_and(|x| x == "parquet"))
             .collect();
         files.sort();
+        if let Some(sh) = shard {
+            let mine = |p: &std::path::PathBuf| {
+                p.file_name()
+                    .and_then(|n| Shard::of_file_name(&n.to_string_lossy()))
+                    == Some(sh)
+            };
+            if files.iter().any(mine) {
+                files.retain(mine);
+            }
+        }
         if files.is_empty() {
             return Err(IoError::Other {
                 path: dir.into(),

@@ -16,8 +16,8 @@ use crate::alfred::traj::{Episode, Parsed};
 use crate::eval::report::{metrics_json, metrics_markdown, SetAcc};
 use crate::eval::rollout::{parse_leaderboard, parse_line, Mode, Rollout};
 use crate::eval::score::{self, UnitScore, NO_INSTRUCTION};
-use crate::io::parquet::{OutputFile, ShardedWriter};
-use crate::io::{manifest, outdir::Staging, write_atomic, IoError};
+use crate::io::parquet::OutputFile;
+use crate::io::{manifest, outdir::Staging, IoError};
 use crate::nav::{replay_nav_unit, walkable, DistanceField};
 use crate::pipeline::labels::StageError;
 use crate::pipeline::report::{RejectedInput, RunReport};
@@ -311,48 +311,33 @@ pub fn run(cfg: &EvalConfig) -> Result<EvalSummary, StageError> {
     }
     report.written = rows.iter().filter(|r| r.status == "ok").count() as u64;
 
-    // Outputs.
+    // Outputs: all four files are written into the staging folder, then
+    // renamed into OUT.
     std::fs::create_dir_all(&cfg.out).map_err(|e| IoError::file(&cfg.out, e))?;
     let staging = Staging::new(&cfg.out, "eval")?;
-    let mut writer = ShardedWriter::new(
-        &staging.table_dir("per_unit"),
-        "per_unit",
-        schema::per_unit(),
-        usize::MAX,
-    )?;
-    writer.write_episode(&per_unit_batch(&rows))?;
-    let mut outputs = writer.finish()?;
-    staging.commit(&["per_unit"])?;
-    // A single file is easier to find: per_unit/part-00000-of-00001.parquet -> per_unit.parquet.
-    let single = cfg.out.join("per_unit.parquet");
-    std::fs::rename(
-        cfg.out.join("per_unit").join("part-00000-of-00001.parquet"),
-        &single,
-    )
-    .map_err(|e| IoError::file(&single, e))?;
-    std::fs::remove_dir_all(cfg.out.join("per_unit")).map_err(|e| IoError::file(&cfg.out, e))?;
-    outputs[0].path = "per_unit.parquet".into();
-
+    let mut files: Vec<(&str, Vec<u8>)> = Vec::new();
+    files.push(("per_unit.parquet", per_unit_parquet(&rows)?));
     let metrics = metrics_json(&sets);
     let mut text = serde_json::to_string_pretty(&metrics).expect("JSON serialises");
     text.push('\n');
-    write_atomic(&cfg.out.join("metrics.json"), text.as_bytes())?;
-    write_atomic(
-        &cfg.out.join("metrics.md"),
-        metrics_markdown(&sets).as_bytes(),
-    )?;
-    let png = crate::eval::chart::metrics_png(&sets);
-    write_atomic(&cfg.out.join("metrics.png"), &png)?;
-    for (name, bytes) in [
-        ("metrics.json", text.as_bytes().to_vec()),
-        ("metrics.png", png),
-    ] {
+    files.push(("metrics.json", text.into_bytes()));
+    files.push(("metrics.md", metrics_markdown(&sets).into_bytes()));
+    files.push(("metrics.png", crate::eval::chart::metrics_png(&sets)));
+    let mut outputs = Vec::new();
+    for (name, bytes) in &files {
+        let p = staging.table_dir(name);
+        std::fs::write(&p, bytes).map_err(|e| IoError::file(&p, e))?;
         outputs.push(OutputFile {
-            path: name.into(),
-            rows: 0,
-            sha256: crate::io::parquet::sha256_hex(&bytes),
+            path: name.to_string(),
+            rows: if *name == "per_unit.parquet" {
+                rows.len() as u64
+            } else {
+                0
+            },
+            sha256: crate::io::parquet::sha256_hex(bytes),
         });
     }
+    staging.commit_files(&files.iter().map(|(n, _)| *n).collect::<Vec<_>>())?;
     let mut skipped: BTreeMap<String, u64> = BTreeMap::new();
     for r in rows
         .iter()
@@ -383,6 +368,27 @@ pub fn run(cfg: &EvalConfig) -> Result<EvalSummary, StageError> {
         seconds,
         scoring_seconds,
     })
+}
+
+/// The rows as the bytes of `per_unit.parquet` (one zstd file).
+pub fn per_unit_parquet(rows: &[UnitScore]) -> Result<Vec<u8>, IoError> {
+    let schema = schema::per_unit();
+    let version = schema
+        .metadata()
+        .get(crate::io::parquet::SCHEMA_VERSION_KEY)
+        .cloned()
+        .unwrap_or_default();
+    let mut buf = Vec::new();
+    let err = |e| IoError::parquet(Path::new("per_unit.parquet"), e);
+    let mut w = parquet::arrow::ArrowWriter::try_new(
+        &mut buf,
+        schema,
+        Some(crate::io::parquet::writer_properties(&version)),
+    )
+    .map_err(err)?;
+    w.write(&per_unit_batch(rows)).map_err(err)?;
+    w.close().map_err(err)?;
+    Ok(buf)
 }
 
 /// The rows as one `per_unit` batch.

@@ -1,7 +1,6 @@
 //! The `labels` stage: every expert trajectory replayed into the `steps`,
 //! `subgoals` and `episodes` tables (SPEC sections 1-3).
 
-use std::collections::HashSet;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -16,6 +15,7 @@ use crate::labels::tokens::PanoramaIndex;
 use crate::labels::{episode_labels, episode_row_batch, EpisodeLabels, EpisodeRow};
 use crate::pipeline::progress;
 use crate::pipeline::report::RunReport;
+use crate::pipeline::shard::{self, Shard};
 use crate::schema;
 
 /// The tables this stage owns under `OUT`.
@@ -40,6 +40,9 @@ pub struct LabelsConfig {
     pub progress: bool,
     /// `OUT/panoramas` of a `panoramas` run: adds the `tokens` column.
     pub panoramas: Option<PathBuf>,
+    /// Process only this shard of the episodes (shard-suffixed files, no
+    /// manifest entry: the runner's merge writes it).
+    pub shard: Option<Shard>,
 }
 
 impl Default for LabelsConfig {
@@ -55,6 +58,7 @@ impl Default for LabelsConfig {
             episodes_per_shard: 1000,
             progress: true,
             panoramas: None,
+            shard: None,
         }
     }
 }
@@ -79,6 +83,8 @@ pub struct LabelsSummary {
     pub outputs: Vec<OutputFile>,
     /// Wall time in seconds.
     pub seconds: f64,
+    /// The stage's manifest entry (written to the manifest unless sharded).
+    pub entry: serde_json::Value,
 }
 
 impl LabelsSummary {
@@ -169,40 +175,44 @@ fn work(r: &EpisodeRef, task: &TaskFilter, panoramas: Option<&PanoramaIndex>) ->
 /// Runs the stage.
 pub fn run(cfg: &LabelsConfig) -> Result<LabelsSummary, StageError> {
     let start = Instant::now();
-    let refs = list_episodes(&cfg.data, cfg.splits.as_deref())?;
+    let all = list_episodes(&cfg.data, cfg.splits.as_deref())?;
+    let (refs, mut first) = shard::select(&all, cfg.shard, cfg.jobs);
     let panoramas = cfg
         .panoramas
         .as_deref()
-        .map(PanoramaIndex::load)
+        .map(|p| PanoramaIndex::load_shard(p, cfg.shard))
         .transpose()?;
     std::fs::create_dir_all(&cfg.out).map_err(|e| IoError::file(&cfg.out, e))?;
-    let staging = Staging::new(&cfg.out, "labels")?;
+    let staging = Staging::new(&cfg.out, &shard::stage_dir("labels", cfg.shard))?;
+    let suffix = cfg.shard.map(|s| s.suffix());
     let per = cfg.episodes_per_shard;
     let steps_schema = if panoramas.is_some() {
         schema::steps_with_tokens()
     } else {
         schema::steps()
     };
-    let mut steps = ShardedWriter::new(&staging.table_dir("steps"), "steps", steps_schema, per)?;
+    let mut steps = ShardedWriter::new(&staging.table_dir("steps"), "steps", steps_schema, per)?
+        .with_shard(suffix.clone());
     let mut subgoals = ShardedWriter::new(
         &staging.table_dir("subgoals"),
         "subgoals",
         schema::subgoals(),
         per,
-    )?;
+    )?
+    .with_shard(suffix.clone());
     let mut episodes = ShardedWriter::new(
         &staging.table_dir("episodes"),
         "episodes",
         schema::episodes(),
         per,
-    )?;
+    )?
+    .with_shard(suffix);
 
     let pb = progress::bar(refs.len() as u64, "labels", cfg.progress);
     let mut report = RunReport::default();
-    let mut seen_ids: HashSet<String> = HashSet::new();
     let mut index = 0usize;
     ordered_map(
-        &refs,
+        refs,
         cfg.jobs,
         |r| work(r, &cfg.task, panoramas.as_ref()),
         |w| -> Result<(), StageError> {
@@ -225,19 +235,10 @@ pub fn run(cfg: &LabelsConfig) -> Result<LabelsSummary, StageError> {
                 Work::NoPlan { task_id, .. } => Some(task_id.clone()),
                 Work::Filtered(row) | Work::Labelled(row, ..) => Some(row.task_id.clone()),
             };
-            let duplicate = task_id
-                .as_ref()
-                .is_some_and(|id| !seen_ids.insert(id.clone()));
-            let row = if duplicate {
-                let id = task_id.unwrap_or_default();
-                let mut row = reject(
-                    &mut report,
-                    Rejection {
-                        reason: Reason::DuplicateTaskId,
-                        detail: format!("task_id {id} was already read from an earlier episode"),
-                    },
-                );
-                row.task_id = id;
+            let duplicate = task_id.as_ref().and_then(|id| first.claim(id).err());
+            let row = if let Some(e) = duplicate {
+                let mut row = reject(&mut report, e);
+                row.task_id = task_id.unwrap_or_default();
                 row
             } else {
                 match w {
@@ -290,7 +291,10 @@ pub fn run(cfg: &LabelsConfig) -> Result<LabelsSummary, StageError> {
     let mut outputs = steps.finish()?;
     outputs.extend(subgoals.finish()?);
     outputs.extend(episodes.finish()?);
-    staging.commit(&TABLES)?;
+    match cfg.shard {
+        None => staging.commit(&TABLES)?,
+        Some(sh) => staging.commit_merge(&TABLES, &|_, f| sh.replaces(f))?,
+    }
     let seconds = start.elapsed().as_secs_f64();
     let entry = json!({
         "version": env!("CARGO_PKG_VERSION"),
@@ -301,15 +305,19 @@ pub fn run(cfg: &LabelsConfig) -> Result<LabelsSummary, StageError> {
             "jobs": cfg.jobs,
             "episodes_per_shard": cfg.episodes_per_shard,
             "panoramas": cfg.panoramas.as_ref().map(|p| p.display().to_string()),
+            "shard": cfg.shard.map(|s| s.to_string()),
         },
         "seconds": seconds,
         "counts": report.to_json(),
         "outputs": outputs,
     });
-    manifest::update_stage(&cfg.out, "labels", entry)?;
+    if cfg.shard.is_none() {
+        manifest::update_stage(&cfg.out, "labels", entry.clone())?;
+    }
     Ok(LabelsSummary {
         report,
         outputs,
         seconds,
+        entry,
     })
 }

@@ -23,6 +23,7 @@ use crate::io::{manifest, outdir::Staging, IoError};
 use crate::pipeline::labels::StageError;
 use crate::pipeline::progress;
 use crate::pipeline::report::RunReport;
+use crate::pipeline::shard::{self, Shard};
 use crate::render::calibrate::view_camera;
 use crate::render::sizes::SizeTable;
 use crate::render::Renderer;
@@ -70,6 +71,8 @@ pub struct PanoramasConfig {
     pub progress: bool,
     /// Write one MCAP per episode under `OUT/frames/<split>/`.
     pub frames_mcap: bool,
+    /// Process only this shard of the episodes.
+    pub shard: Option<Shard>,
 }
 
 /// One view's row.
@@ -175,75 +178,101 @@ pub fn views_batch(split: &str, task_id: &str, rows: &[ViewRow]) -> RecordBatch 
 }
 
 enum Work {
-    Rejected(Rejection),
-    Skipped(Reason, String),
-    Done(String, RecordBatch, usize),
+    /// The file is not a valid episode.
+    Invalid(Rejection),
+    /// A valid episode (it claims its task_id) rejected or skipped.
+    Rejected(String, Rejection),
+    /// Rendered: task_id, rows, views, the MCAP written (path relative to
+    /// `OUT`, sha256).
+    Done(String, RecordBatch, usize, Option<OutputFile>),
+    /// Writing the frames failed: the stage stops.
+    Io(IoError),
+}
+
+/// `frames/<split>/<trial>.mcap`, the MCAP of an episode relative to `OUT`.
+pub fn frames_rel(r: &EpisodeRef) -> String {
+    format!(
+        "frames/{}/{}.mcap",
+        crate::io::sanitize_file_name(&r.split),
+        crate::io::sanitize_file_name(&r.trial)
+    )
 }
 
 fn work(
     r: &EpisodeRef,
     cfg: &PanoramasConfig,
     plans: &FloorPlans,
-    frames_dir: Option<&std::path::Path>,
+    staging_root: Option<&std::path::Path>,
 ) -> Work {
     let ep = match read_episode_full(r) {
-        Err(e) => return Work::Rejected(e),
-        Ok(Parsed::NoPlan { task_id, .. }) => return Work::Skipped(Reason::NoPlan, task_id),
+        Err(e) => return Work::Invalid(e),
+        Ok(Parsed::NoPlan { task_id, .. }) => {
+            return Work::Rejected(task_id, Rejection::expected(Reason::NoPlan))
+        }
         Ok(Parsed::Episode(ep)) => ep,
     };
     if !cfg.task.keeps(&ep.task_type) {
-        return Work::Skipped(Reason::TaskFilter, ep.task_id);
+        return Work::Rejected(ep.task_id, Rejection::expected(Reason::TaskFilter));
     }
     let fp = plans.get(&ep.floor_plan);
     let (layout, receptacles) = match fp.as_ref() {
         Ok(v) => v,
         Err(e) => {
-            return Work::Rejected(Rejection {
-                reason: Reason::BadLayout,
-                detail: e.clone(),
-            })
+            return Work::Rejected(
+                ep.task_id.clone(),
+                Rejection {
+                    reason: Reason::BadLayout,
+                    detail: e.clone(),
+                },
+            )
         }
     };
     let scene = match assemble(&ep, receptacles, layout, &cfg.sizes) {
         Ok(s) => s,
         Err(e) => {
-            return Work::Rejected(Rejection {
-                reason: Reason::BadField,
-                detail: e,
-            })
+            return Work::Rejected(
+                ep.task_id.clone(),
+                Rejection {
+                    reason: Reason::BadField,
+                    detail: e,
+                },
+            )
         }
     };
-    let io_err = |e: IoError| {
-        Work::Rejected(Rejection {
-            reason: Reason::Unreadable,
-            detail: format!("writing frames: {e}"),
-        })
-    };
-    let mut mcap = match frames_dir {
-        Some(dir) => {
-            let path = dir
-                .join(crate::io::sanitize_file_name(&r.split))
-                .join(format!("{}.mcap", crate::io::sanitize_file_name(&r.trial)));
-            match crate::io::mcap::EpisodeMcap::create(&path) {
-                Ok(m) => Some(m),
-                Err(e) => return io_err(e),
-            }
-        }
+    let rel = frames_rel(r);
+    let mut mcap = match staging_root {
+        Some(root) => match crate::io::mcap::EpisodeMcap::create(&root.join(&rel)) {
+            Ok(m) => Some(m),
+            Err(e) => return Work::Io(e),
+        },
         None => None,
     };
     let rows = match episode_views(&ep, cfg, &scene, mcap.as_mut()) {
         Ok(rows) => rows,
-        Err(e) => return io_err(e),
+        Err(e) => return Work::Io(e),
     };
-    if let Some(m) = mcap {
+    let mut frames = None;
+    if let (Some(m), Some(root)) = (mcap, staging_root) {
         if let Err(e) = m.finish() {
-            return io_err(e);
+            return Work::Io(e);
+        }
+        let path = root.join(&rel);
+        match std::fs::read(&path) {
+            Ok(bytes) => {
+                frames = Some(OutputFile {
+                    path: rel,
+                    rows: rows.len() as u64,
+                    sha256: crate::io::parquet::sha256_hex(&bytes),
+                })
+            }
+            Err(e) => return Work::Io(IoError::file(&path, e)),
         }
     }
     Work::Done(
         ep.task_id.clone(),
         views_batch(&r.split, &ep.task_id, &rows),
         rows.len(),
+        frames,
     )
 }
 
@@ -257,82 +286,93 @@ pub struct PanoramasSummary {
     pub outputs: Vec<OutputFile>,
     /// Wall time.
     pub seconds: f64,
+    /// The stage's manifest entry (written to the manifest unless sharded).
+    pub entry: serde_json::Value,
 }
 
 /// Runs the stage.
 pub fn run(cfg: &PanoramasConfig) -> Result<PanoramasSummary, StageError> {
     let start = Instant::now();
-    let refs = list_episodes(&cfg.data, cfg.splits.as_deref())?;
+    let all = list_episodes(&cfg.data, cfg.splits.as_deref())?;
+    let (refs, mut first) = shard::select(&all, cfg.shard, cfg.jobs);
     std::fs::create_dir_all(&cfg.out).map_err(|e| IoError::file(&cfg.out, e))?;
-    let staging = Staging::new(&cfg.out, "panoramas")?;
+    let staging = Staging::new(&cfg.out, &shard::stage_dir("panoramas", cfg.shard))?;
     let mut writer = ShardedWriter::new(
         &staging.table_dir("panoramas"),
         "panoramas",
         schema::panoramas(),
         cfg.episodes_per_shard,
-    )?;
+    )?
+    .with_shard(cfg.shard.map(|s| s.suffix()));
     let plans = FloorPlans::new(&cfg.layouts);
-    let frames_dir = cfg.frames_mcap.then(|| staging.table_dir("frames"));
+    // The MCAPs go to <staging>/frames/<split>/<trial>.mcap.
+    let staging_root = staging.table_dir("panoramas");
+    let staging_root = staging_root.parent().expect("a staging folder");
+    let frames_root = cfg.frames_mcap.then_some(staging_root);
     let pb = progress::bar(refs.len() as u64, "panoramas", cfg.progress);
     let mut report = RunReport::default();
-    let mut seen: HashSet<String> = HashSet::new();
+    let mut frames = Vec::new();
     let mut views = 0u64;
     let mut index = 0;
     ordered_map(
-        &refs,
+        refs,
         cfg.jobs,
-        |r| work(r, cfg, &plans, frames_dir.as_deref()),
+        |r| work(r, cfg, &plans, frames_root),
         |w| -> Result<(), StageError> {
             let r = &refs[index];
             index += 1;
             report.read += 1;
             pb.inc(1);
             let print = |line: String| pb.suspend(|| eprintln!("{line}"));
-            // The first episode of a task_id in path order wins.
-            let id = match &w {
-                Work::Rejected(_) => None,
-                Work::Skipped(_, id) | Work::Done(id, ..) => Some(id.clone()),
+            let claimed = match &w {
+                Work::Invalid(_) | Work::Io(_) => Ok(()),
+                Work::Rejected(id, _) | Work::Done(id, ..) => first.claim(id),
             };
-            if let Some(id) = id.filter(|id| !seen.insert(id.clone())) {
-                let detail = format!("task_id {id} was already read from an earlier episode");
-                report.record(
-                    &r.path,
-                    &Rejection {
-                        reason: Reason::DuplicateTaskId,
-                        detail,
-                    },
-                    print,
-                );
+            if let Err(e) = claimed {
+                report.record(&r.path, &e, print);
                 return Ok(());
             }
             match w {
-                Work::Rejected(e) => report.record(&r.path, &e, print),
-                Work::Skipped(reason, _) => report.record(
-                    &r.path,
-                    &Rejection {
-                        reason,
-                        detail: String::new(),
-                    },
-                    print,
-                ),
-                Work::Done(_, batch, n) => {
+                Work::Invalid(e) | Work::Rejected(_, e) => report.record(&r.path, &e, print),
+                Work::Io(e) => return Err(e.into()),
+                Work::Done(_, batch, n, f) => {
                     writer.write_episode(&batch)?;
                     report.written += 1;
                     views += n as u64;
+                    frames.extend(f);
                 }
             }
             Ok(())
         },
     )?;
     pb.finish_and_clear();
-    let outputs = writer.finish()?;
-    if cfg.frames_mcap {
+    let mut outputs = writer.finish()?;
+    let tables: &[&str] = if cfg.frames_mcap {
         std::fs::create_dir_all(staging.table_dir("frames"))
             .map_err(|e| IoError::file(&cfg.out, e))?;
-        staging.commit(&["panoramas", "frames"])?;
+        &["panoramas", "frames"]
     } else {
-        staging.commit(&["panoramas"])?;
+        &["panoramas"]
+    };
+    match cfg.shard {
+        None => staging.commit(tables)?,
+        Some(sh) => {
+            // This shard's episodes' MCAPs are replaced (removed when the
+            // episode is now rejected); the other shards' stay.
+            let mine: HashSet<String> = refs
+                .iter()
+                .map(|r| frames_rel(r)["frames/".len()..].to_string())
+                .collect();
+            staging.commit_merge(tables, &|table, f| {
+                if table == "frames" {
+                    mine.contains(f)
+                } else {
+                    sh.replaces(f)
+                }
+            })?
+        }
     }
+    outputs.extend(frames);
     let seconds = start.elapsed().as_secs_f64();
     let entry = json!({
         "version": env!("CARGO_PKG_VERSION"),
@@ -347,6 +387,7 @@ pub fn run(cfg: &PanoramasConfig) -> Result<PanoramasSummary, StageError> {
             "frames": if cfg.frames_mcap { "mcap" } else { "none" },
             "size_table": cfg.sizes.source,
             "jobs": cfg.jobs,
+            "shard": cfg.shard.map(|s| s.to_string()),
         },
         "seconds": seconds,
         "views": views,
@@ -354,11 +395,14 @@ pub fn run(cfg: &PanoramasConfig) -> Result<PanoramasSummary, StageError> {
         "counts": report.to_json(),
         "outputs": outputs,
     });
-    manifest::update_stage(&cfg.out, "panoramas", entry)?;
+    if cfg.shard.is_none() {
+        manifest::update_stage(&cfg.out, "panoramas", entry.clone())?;
+    }
     Ok(PanoramasSummary {
         report,
         views,
         outputs,
         seconds,
+        entry,
     })
 }

@@ -6,9 +6,10 @@ use std::path::PathBuf;
 use crate::alfred::source::{list_episodes, ordered_map, read_episode};
 use crate::alfred::traj::{Episode, Parsed};
 use crate::eval::rollout::{to_line, Mode, Rollout};
-use crate::io::{write_atomic, IoError};
+use crate::io::{write_atomic_in, IoError};
 use crate::pipeline::labels::StageError;
 use crate::pipeline::report::RunReport;
+use crate::pipeline::shard::{self, Shard};
 use crate::replay::subgoal_spans;
 
 /// A reference policy.
@@ -60,6 +61,21 @@ pub struct RolloutsConfig {
     pub out: PathBuf,
     /// Worker threads.
     pub jobs: usize,
+    /// Process only this shard of the episodes; the file name gets the
+    /// shard suffix (`expert.shard-00001-of-00004.jsonl`).
+    pub shard: Option<Shard>,
+    /// Where the temporary file goes (default: beside the output).
+    pub tmp_dir: Option<PathBuf>,
+}
+
+impl RolloutsConfig {
+    /// The file this run writes.
+    pub fn out_file(&self) -> PathBuf {
+        match self.shard {
+            Some(s) => s.path(&self.out),
+            None => self.out.clone(),
+        }
+    }
 }
 
 /// The rollout records of one episode under a policy.
@@ -100,23 +116,22 @@ pub fn episode_rollouts(ep: &Episode, policy: Policy, mode: Mode) -> Vec<Rollout
 
 /// Runs the stage; returns the report and the number of records.
 pub fn run(cfg: &RolloutsConfig) -> Result<(RunReport, usize), StageError> {
-    let refs = list_episodes(&cfg.data, cfg.splits.as_deref())?;
+    let all = list_episodes(&cfg.data, cfg.splits.as_deref())?;
+    let (refs, mut first) = shard::select(&all, cfg.shard, cfg.jobs);
     let mut text = String::new();
     let mut n = 0;
     let mut report = RunReport::default();
     ordered_map(
-        &refs,
+        refs,
         cfg.jobs,
-        |r| {
-            read_episode(r).map(|p| match p {
-                Parsed::Episode(ep) => episode_rollouts(&ep, cfg.policy, cfg.mode),
-                Parsed::NoPlan { .. } => Vec::new(),
-            })
-        },
+        |r| read_episode(r).map(|p| (p.task_id().to_string(), p)),
         |res| -> Result<(), StageError> {
+            let path = &refs[report.read as usize].path;
             report.read += 1;
-            match res {
-                Ok(rs) => {
+            let parsed = res.and_then(|(id, p)| first.claim(&id).map(|()| p));
+            match parsed {
+                Ok(Parsed::Episode(ep)) => {
+                    let rs = episode_rollouts(&ep, cfg.policy, cfg.mode);
                     report.written += u64::from(!rs.is_empty());
                     for r in rs {
                         text.push_str(&to_line(&r));
@@ -124,14 +139,13 @@ pub fn run(cfg: &RolloutsConfig) -> Result<(RunReport, usize), StageError> {
                         n += 1;
                     }
                 }
-                Err(e) => {
-                    let path = &refs[report.read as usize - 1].path;
-                    report.record(path, &e, |line| eprintln!("{line}"));
-                }
+                Ok(Parsed::NoPlan { .. }) => {}
+                Err(e) => report.record(path, &e, |line| eprintln!("{line}")),
             }
             Ok(())
         },
     )?;
-    write_atomic(&cfg.out, text.as_bytes()).map_err(|e: IoError| StageError::Io(e))?;
+    write_atomic_in(&cfg.out_file(), text.as_bytes(), cfg.tmp_dir.as_deref())
+        .map_err(|e: IoError| StageError::Io(e))?;
     Ok((report, n))
 }

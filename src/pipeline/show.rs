@@ -10,7 +10,7 @@ use crate::alfred::traj::{Episode, Parsed};
 use crate::detect::oracle::OracleDetector;
 use crate::detect::Detector;
 use crate::geometry::{focal_px, wrap_deg};
-use crate::io::write_atomic;
+use crate::io::write_atomic_in;
 use crate::pipeline::labels::StageError;
 use crate::pipeline::panoramas::VIEWS;
 use crate::render::calibrate::view_camera;
@@ -35,6 +35,8 @@ pub struct ShowConfig {
     pub out: PathBuf,
     /// Size table.
     pub sizes: SizeTable,
+    /// Where the temporary file goes (default: beside the output).
+    pub tmp_dir: Option<PathBuf>,
 }
 
 /// Errors of `show` beyond the stage's.
@@ -190,6 +192,6 @@ pub fn picture(
 pub fn run(cfg: &ShowConfig) -> Result<(), ShowError> {
     let ep = find(cfg)?;
     let png = picture(&ep, cfg.t, &cfg.layouts, &cfg.sizes)?;
-    write_atomic(&cfg.out, &png).map_err(StageError::from)?;
+    write_atomic_in(&cfg.out, &png, cfg.tmp_dir.as_deref()).map_err(StageError::from)?;
     Ok(())
 }

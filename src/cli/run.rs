@@ -1,0 +1,88 @@
+//! `alfred-prep run`.
+
+use std::path::PathBuf;
+
+use clap::Args;
+
+use crate::pipeline::runner::{run as run_pipeline, summary_table, Mode, RunOptions};
+use crate::pipeline::shard::Shard;
+
+/// Run a pipeline file (pipelines/*.toml): its stages in order, in this
+/// process, with a progress bar per stage and a summary table at the end.
+///
+/// Resumable: each stage records a fingerprint of its flags, its inputs and
+/// this build of alfred-prep in OUT/.state/; a rerun skips every stage whose
+/// fingerprint matches and whose outputs are unchanged, and redoes the rest.
+/// Outputs are written under temporary names and renamed when complete, so
+/// a run killed at any moment and run again ends with the same bytes.
+///
+/// Shardable: `--shard I/N` runs the episode stages (panoramas, labels,
+/// rollouts) over a deterministic 1/N of the episodes, writing
+/// shard-tagged files beside the other shards'; once all N are done,
+/// `--merge N` joins them (manifest entries, rollout files) and runs the
+/// stages that need every episode (eval, show). See the README for Slurm
+/// job arrays and Kubernetes Indexed Jobs.
+///
+/// Examples:
+///   alfred-prep run pipelines/fixture.toml
+///   alfred-prep run pipelines/stack_and_place.toml --set data=/data/json_2.1.0 --set layouts=/data/layouts --set out=/scratch/snp
+///   alfred-prep run pipelines/stack_and_place.toml --set ... --shard 3/16
+///   alfred-prep run pipelines/stack_and_place.toml --set ... --merge 16
+#[derive(Debug, Args)]
+#[command(verbatim_doc_comment)]
+pub struct RunArgs {
+    /// The pipeline file.
+    pipeline: PathBuf,
+    /// Override a variable of the file: NAME=VALUE (repeatable). Relative
+    /// paths given here resolve against the working directory.
+    #[arg(long = "set", value_name = "NAME=VALUE", value_parser = parse_set)]
+    sets: Vec<(String, String)>,
+    /// Run shard I of N (0-based) of the episode stages.
+    #[arg(long, value_parser = super::labels::parse_shard, conflicts_with = "merge")]
+    shard: Option<Shard>,
+    /// Merge N completed shards, then run the whole-dataset stages.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..100_000))]
+    merge: Option<u64>,
+    /// Worker threads for every stage [default: all cores]. The output bytes
+    /// do not depend on it.
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Redo every stage even when its record says it is up to date.
+    #[arg(long)]
+    force: bool,
+    /// No progress bars or stage lines (the summary table is still printed).
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+fn parse_set(s: &str) -> Result<(String, String), String> {
+    match s.split_once('=') {
+        Some((k, v)) if !k.trim().is_empty() => Ok((k.trim().to_string(), v.to_string())),
+        _ => Err(format!(
+            "'{s}': expected NAME=VALUE, for example out=/tmp/out"
+        )),
+    }
+}
+
+/// Runs `run`.
+pub fn run(a: RunArgs) -> anyhow::Result<u8> {
+    let mode = match (a.shard, a.merge) {
+        (Some(s), _) => Mode::Shard(s),
+        (None, Some(n)) => Mode::Merge(n as usize),
+        (None, None) => Mode::Whole,
+    };
+    let opts = RunOptions {
+        file: a.pipeline,
+        sets: a.sets,
+        mode,
+        jobs: a.jobs.map(|j| j.max(1)),
+        progress: !a.quiet,
+        force: a.force,
+    };
+    let summary = run_pipeline(&opts)?;
+    print!("{}", summary_table(&summary));
+    if let Some(e) = &summary.error {
+        eprintln!("alfred-prep: error: {e}");
+    }
+    Ok(summary.exit_code)
+}

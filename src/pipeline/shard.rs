@@ -1,0 +1,208 @@
+//! Sharding: `--shard I/N` gives a run a deterministic 1/N of the episodes
+//! (a contiguous range of the sorted episode list, so the union of the N
+//! shards in shard order is the unsharded dataset row for row), and the
+//! "first task_id in path order wins" rule that every episode stage shares.
+
+use std::collections::HashSet;
+use std::ops::Range;
+use std::path::Path;
+
+use crate::alfred::source::{ordered_map, read_episode, EpisodeRef};
+use crate::alfred::traj::{Reason, Rejection};
+
+/// Shard `index` of `count` (0-based).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Shard {
+    /// This shard, `0..count`.
+    pub index: usize,
+    /// How many shards the episodes are split into.
+    pub count: usize,
+}
+
+impl Shard {
+    /// Parses `I/N` with `0 <= I < N`.
+    pub fn parse(s: &str) -> Result<Shard, String> {
+        let bad = || format!("shard '{s}': expected I/N with 0 <= I < N, for example 0/4");
+        let (i, n) = s.split_once('/').ok_or_else(bad)?;
+        let index: usize = i.trim().parse().map_err(|_| bad())?;
+        let count: usize = n.trim().parse().map_err(|_| bad())?;
+        if count == 0 || index >= count || count > 99_999 {
+            return Err(bad());
+        }
+        Ok(Shard { index, count })
+    }
+
+    /// This shard's part of `0..len`: `[I*len/N, (I+1)*len/N)`.
+    pub fn range(&self, len: usize) -> Range<usize> {
+        let at = |i: usize| (i as u128 * len as u128 / self.count as u128) as usize;
+        at(self.index)..at(self.index + 1)
+    }
+
+    /// `shard-00001-of-00004`, the tag of this shard's files.
+    pub fn suffix(&self) -> String {
+        format!("shard-{:05}-of-{:05}", self.index, self.count)
+    }
+
+    /// `expert.jsonl` -> `expert.shard-00001-of-00004.jsonl`.
+    pub fn file_name(&self, name: &str) -> String {
+        match name.rfind('.') {
+            Some(dot) if dot > 0 => format!("{}.{}{}", &name[..dot], self.suffix(), &name[dot..]),
+            _ => format!("{name}.{}", self.suffix()),
+        }
+    }
+
+    /// The same path with the shard suffix in its file name.
+    pub fn path(&self, path: &Path) -> std::path::PathBuf {
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        path.with_file_name(self.file_name(&name))
+    }
+
+    /// The shard a file name is tagged with (`shard-00001-of-00004.part-…`
+    /// or `expert.shard-00001-of-00004.jsonl`), if any.
+    pub fn of_file_name(name: &str) -> Option<Shard> {
+        let at = if name.starts_with("shard-") {
+            0
+        } else {
+            name.find(".shard-")? + 1
+        };
+        let rest = &name[at + "shard-".len()..];
+        let (i, rest) = rest.split_once("-of-")?;
+        let n = rest.get(..5)?;
+        Some(Shard {
+            index: i.parse().ok()?,
+            count: n.parse().ok()?,
+        })
+    }
+}
+
+impl Shard {
+    /// Whether this shard's commit deletes an existing table file: its own
+    /// earlier files, and any file that is not a shard of the same count
+    /// (an unsharded run's, or a run with another N), which would otherwise
+    /// be read twice.
+    pub fn replaces(&self, file: &str) -> bool {
+        let name = file.rsplit('/').next().unwrap_or(file);
+        match Shard::of_file_name(name) {
+            Some(s) => s.count != self.count || s.index == self.index,
+            None => true,
+        }
+    }
+}
+
+impl std::fmt::Display for Shard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.index, self.count)
+    }
+}
+
+/// The staging folder name of a stage run: `labels`, or
+/// `labels.shard-00001-of-00004`, so shards sharing an output root never
+/// touch each other's temporary files.
+pub fn stage_dir(stage: &str, shard: Option<Shard>) -> String {
+    match shard {
+        Some(s) => format!("{stage}.{}", s.suffix()),
+        None => stage.to_string(),
+    }
+}
+
+/// The "first episode of a task_id in path order wins" rule (SPEC 1): an
+/// episode claims its task_id when its file is valid (whatever happens to it
+/// afterwards: filtered, no plan, bad layout); a later valid episode with the
+/// same task_id is `duplicate_task_id`.
+#[derive(Debug, Default)]
+pub struct FirstWins {
+    seen: HashSet<String>,
+}
+
+impl FirstWins {
+    /// Claims `task_id`; the rejection when an earlier episode holds it.
+    pub fn claim(&mut self, task_id: &str) -> Result<(), Rejection> {
+        if self.seen.insert(task_id.to_string()) {
+            Ok(())
+        } else {
+            Err(Rejection {
+                reason: Reason::DuplicateTaskId,
+                detail: format!("task_id {task_id} was already read from an earlier episode"),
+            })
+        }
+    }
+}
+
+/// The episodes a (possibly sharded) stage processes, and the task_ids the
+/// episodes before them claim. A shard reads (validates) every earlier
+/// episode's file once to learn them, so a duplicate whose first copy lies
+/// in an earlier shard is rejected exactly as in an unsharded run.
+pub fn select(all: &[EpisodeRef], shard: Option<Shard>, jobs: usize) -> (&[EpisodeRef], FirstWins) {
+    let Some(shard) = shard else {
+        return (all, FirstWins::default());
+    };
+    let range = shard.range(all.len());
+    let mut first = FirstWins::default();
+    let _ = ordered_map(
+        &all[..range.start],
+        jobs,
+        |r| read_episode(r).ok().map(|p| p.task_id().to_string()),
+        |id| -> Result<(), ()> {
+            if let Some(id) = id {
+                let _ = first.claim(&id);
+            }
+            Ok(())
+        },
+    );
+    (&all[range], first)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shards_cover_every_episode_once_in_order() {
+        for len in [0usize, 1, 2, 3, 7, 100, 7726] {
+            for n in 1..=9 {
+                let mut next = 0;
+                for i in 0..n {
+                    let r = Shard { index: i, count: n }.range(len);
+                    assert_eq!(r.start, next);
+                    assert!(r.len() <= len.div_ceil(n));
+                    next = r.end;
+                }
+                assert_eq!(next, len);
+            }
+        }
+    }
+
+    #[test]
+    fn parses_and_names() {
+        let s = Shard::parse("1/4").unwrap();
+        assert_eq!(s, Shard { index: 1, count: 4 });
+        assert_eq!(s.to_string(), "1/4");
+        for bad in ["4/4", "1", "-1/4", "1/0", "a/b", ""] {
+            assert!(Shard::parse(bad).is_err(), "{bad}");
+        }
+        assert_eq!(
+            s.file_name("expert.jsonl"),
+            "expert.shard-00001-of-00004.jsonl"
+        );
+        assert_eq!(s.file_name("rollouts"), "rollouts.shard-00001-of-00004");
+        let name = format!("{}.part-00000-of-00002.parquet", s.suffix());
+        assert_eq!(
+            Shard::of_file_name("expert.shard-00001-of-00004.jsonl"),
+            Some(s)
+        );
+        assert_eq!(Shard::of_file_name(&name), Some(s));
+        assert_eq!(Shard::of_file_name("part-00000-of-00002.parquet"), None);
+    }
+
+    #[test]
+    fn first_task_id_wins() {
+        let mut f = FirstWins::default();
+        assert!(f.claim("a").is_ok());
+        assert!(f.claim("b").is_ok());
+        let e = f.claim("a").unwrap_err();
+        assert_eq!(e.reason, Reason::DuplicateTaskId);
+    }
+}
