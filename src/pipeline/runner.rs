@@ -342,10 +342,39 @@ fn strip_inputs(kind: Kind, argv: &[String]) -> Vec<String> {
     out
 }
 
-fn state_tmp(out: &Path, stage: &str) -> PathBuf {
-    out.join(STATE_DIR)
-        .join("tmp")
-        .join(format!("{stage}-files"))
+fn state_tmp(out: &Path, stage: &str, qualifier: Option<&str>) -> PathBuf {
+    let name = match qualifier {
+        Some(q) => format!("{stage}.{q}-files"),
+        None => format!("{stage}-files"),
+    };
+    out.join(STATE_DIR).join("tmp").join(name)
+}
+
+/// Removes what killed runs of this mode left in `.state/tmp/`: a shard
+/// clears only its own files (the other shards may be running), a whole or
+/// merge run everything but the shards'.
+fn clear_leftovers(out: &Path, mode: Mode) -> anyhow::Result<()> {
+    let dir = out.join(STATE_DIR).join("tmp");
+    let Ok(entries) = std::fs::read_dir(&dir) else {
+        return Ok(());
+    };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let mine = match mode {
+            Mode::Shard(s) => name.contains(&s.suffix()),
+            _ => !name.contains(".shard-"),
+        };
+        if mine {
+            let p = e.path();
+            let r = if p.is_dir() {
+                std::fs::remove_dir_all(&p)
+            } else {
+                std::fs::remove_file(&p)
+            };
+            r.with_context(|| format!("cannot remove {}", p.display()))?;
+        }
+    }
+    Ok(())
 }
 
 /// Holds `${out}/.state/lock[.shard-…]` for the run.
@@ -472,6 +501,7 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunSummary> {
         bail!("--merge needs the number of shards, at least 1");
     }
     let _lock = lock(&pipeline.out, opts.mode)?;
+    clear_leftovers(&pipeline.out, opts.mode)?;
     let mut fps = Fingerprints::new(&pipeline);
     let mut rows = Vec::new();
     let mut exit_code = EXIT_OK;
@@ -520,7 +550,7 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunSummary> {
             _ => None,
         };
         let rec_path = record_path(&pipeline.out, &spec.name, qualifier.as_deref());
-        let tmp = state_tmp(&pipeline.out, &spec.name);
+        let tmp = state_tmp(&pipeline.out, &spec.name, qualifier.as_deref());
         let result = (|| -> anyhow::Result<(Record, bool)> {
             let fp = fps.get(idx, opts.mode)?;
             if !opts.force {

@@ -5,7 +5,6 @@
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
 
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -158,17 +157,17 @@ pub fn input_digest(p: &Path) -> Result<String, IoError> {
     Ok(format!("tree:{}", hex(&h.finalize())))
 }
 
-/// The running tool: its version and the sha256 of its executable, so a
-/// rebuilt binary redoes the stages it might compute differently.
+/// The running tool: its version and a digest of the sources it was built
+/// from (build.rs), so a changed build redoes the stages it might compute
+/// differently, while the same sources agree on every machine of a sharded
+/// run.
 pub fn tool_id() -> &'static str {
-    static ID: OnceLock<String> = OnceLock::new();
-    ID.get_or_init(|| {
-        let exe = std::env::current_exe()
-            .ok()
-            .and_then(|p| sha256_file(&p).ok())
-            .unwrap_or_else(|| "unknown".into());
-        format!("alfred-prep {} {exe}", env!("CARGO_PKG_VERSION"))
-    })
+    concat!(
+        "alfred-prep ",
+        env!("CARGO_PKG_VERSION"),
+        " src:",
+        env!("ALFRED_PREP_SOURCE_DIGEST")
+    )
 }
 
 /// The fingerprint of what a stage run depends on.
