@@ -7,8 +7,10 @@ use clap::Args;
 use crate::pipeline::runner::{run as run_pipeline, summary_table, Mode, RunOptions};
 use crate::pipeline::shard::Shard;
 
-/// Run a pipeline file (pipelines/*.toml): its stages in order, in this
-/// process, with a progress bar per stage and a summary table at the end.
+/// Run a pipeline file (pipelines/*.toml): its stages in order, resumable, shardable.
+///
+/// The stages run in this process, with a progress bar per stage and a
+/// summary table at the end.
 ///
 /// Resumable: each stage records a fingerprint of its flags, its inputs and
 /// this build of alfred-prep in OUT/.state/; a rerun skips every stage whose
@@ -25,9 +27,11 @@ use crate::pipeline::shard::Shard;
 ///
 /// Examples:
 ///   alfred-prep run pipelines/fixture.toml
-///   alfred-prep run pipelines/stack_and_place.toml --set data=/data/json_2.1.0 --set layouts=/data/layouts --set out=/scratch/snp
-///   alfred-prep run pipelines/stack_and_place.toml --set ... --shard 3/16
-///   alfred-prep run pipelines/stack_and_place.toml --set ... --merge 16
+///   alfred-prep run pipelines/fixture.toml --set out=/tmp/fx
+///   alfred-prep run pipelines/stack_and_place.toml \
+///       --set data=/data/json_2.1.0 --set layouts=/data/layouts --set out=/scratch/snp
+///   alfred-prep run pipelines/stack_and_place.toml --set ... --shard 3/16   # on each machine
+///   alfred-prep run pipelines/stack_and_place.toml --set ... --merge 16     # once, after them
 #[derive(Debug, Args)]
 #[command(verbatim_doc_comment)]
 pub struct RunArgs {
