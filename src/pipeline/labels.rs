@@ -176,7 +176,7 @@ fn work(r: &EpisodeRef, task: &TaskFilter, panoramas: Option<&PanoramaIndex>) ->
 pub fn run(cfg: &LabelsConfig) -> Result<LabelsSummary, StageError> {
     let start = Instant::now();
     let all = list_episodes(&cfg.data, cfg.splits.as_deref())?;
-    let (refs, mut first) = shard::select(&all, cfg.shard, cfg.jobs);
+    let (refs, mut first) = shard::select(&all, cfg.shard, cfg.jobs, &shard::keeps_task(&cfg.task));
     let panoramas = cfg
         .panoramas
         .as_deref()

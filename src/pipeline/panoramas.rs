@@ -294,7 +294,7 @@ pub struct PanoramasSummary {
 pub fn run(cfg: &PanoramasConfig) -> Result<PanoramasSummary, StageError> {
     let start = Instant::now();
     let all = list_episodes(&cfg.data, cfg.splits.as_deref())?;
-    let (refs, mut first) = shard::select(&all, cfg.shard, cfg.jobs);
+    let (refs, mut first) = shard::select(&all, cfg.shard, cfg.jobs, &shard::keeps_task(&cfg.task));
     std::fs::create_dir_all(&cfg.out).map_err(|e| IoError::file(&cfg.out, e))?;
     let staging = Staging::new(&cfg.out, &shard::stage_dir("panoramas", cfg.shard))?;
     let mut writer = ShardedWriter::new(

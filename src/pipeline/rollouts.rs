@@ -117,7 +117,9 @@ pub fn episode_rollouts(ep: &Episode, policy: Policy, mode: Mode) -> Vec<Rollout
 /// Runs the stage; returns the report and the number of records.
 pub fn run(cfg: &RolloutsConfig) -> Result<(RunReport, usize), StageError> {
     let all = list_episodes(&cfg.data, cfg.splits.as_deref())?;
-    let (refs, mut first) = shard::select(&all, cfg.shard, cfg.jobs);
+    let (refs, mut first) = shard::select(&all, cfg.shard, cfg.jobs, &|p| {
+        matches!(p, Parsed::Episode(_))
+    });
     let mut text = String::new();
     let mut n = 0;
     let mut report = RunReport::default();

@@ -1,14 +1,18 @@
 //! Sharding: `--shard I/N` gives a run a deterministic 1/N of the episodes
-//! (a contiguous range of the sorted episode list, so the union of the N
-//! shards in shard order is the unsharded dataset row for row), and the
-//! "first task_id in path order wins" rule that every episode stage shares.
+//! — a contiguous range of the sorted episode list, so the union of the N
+//! shards in shard order is the unsharded dataset row for row, cut so that
+//! each range holds 1/N of the episodes the stage keeps (after `--task`:
+//! the paper's subset is one task type, all in one stretch of the list) —
+//! and the "first task_id in path order wins" rule every episode stage
+//! shares.
 
 use std::collections::HashSet;
 use std::ops::Range;
 use std::path::Path;
 
 use crate::alfred::source::{ordered_map, read_episode, EpisodeRef};
-use crate::alfred::traj::{Reason, Rejection};
+use crate::alfred::task::TaskFilter;
+use crate::alfred::traj::{Parsed, Reason, Rejection};
 
 /// Shard `index` of `count` (0-based).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -32,9 +36,23 @@ impl Shard {
         Ok(Shard { index, count })
     }
 
-    /// This shard's part of `0..len`: `[I*len/N, (I+1)*len/N)`.
-    pub fn range(&self, len: usize) -> Range<usize> {
-        let at = |i: usize| (i as u128 * len as u128 / self.count as u128) as usize;
+    /// This shard's part of `0..len` when the stage keeps the items at the
+    /// sorted positions `kept`: shard I starts at kept item I*K/N (shard 0
+    /// at 0) and ends where shard I+1 starts (the last at `len`), so every
+    /// item is in exactly one shard, in order, and each shard holds 1/N of
+    /// the kept items (the others go with the kept item after them).
+    pub fn range(&self, kept: &[usize], len: usize) -> Range<usize> {
+        let k = kept.len();
+        let at = |i: usize| -> usize {
+            if i == 0 {
+                0
+            } else if i >= self.count {
+                len
+            } else {
+                let j = (i as u128 * k as u128 / self.count as u128) as usize;
+                kept.get(j).copied().unwrap_or(len)
+            }
+        };
         at(self.index)..at(self.index + 1)
     }
 
@@ -132,27 +150,52 @@ impl FirstWins {
 }
 
 /// The episodes a (possibly sharded) stage processes, and the task_ids the
-/// episodes before them claim. A shard reads (validates) every earlier
-/// episode's file once to learn them, so a duplicate whose first copy lies
-/// in an earlier shard is rejected exactly as in an unsharded run.
-pub fn select(all: &[EpisodeRef], shard: Option<Shard>, jobs: usize) -> (&[EpisodeRef], FirstWins) {
+/// episodes before them claim. A shard reads (validates) every episode file
+/// once to learn which ones the stage keeps (`keeps` on a valid episode with
+/// a plan) and the task ids before its range, so its range is balanced and a
+/// duplicate whose first copy lies in an earlier shard is rejected exactly as
+/// in an unsharded run.
+pub fn select<'a>(
+    all: &'a [EpisodeRef],
+    shard: Option<Shard>,
+    jobs: usize,
+    keeps: &(dyn Fn(&Parsed) -> bool + Sync),
+) -> (&'a [EpisodeRef], FirstWins) {
     let Some(shard) = shard else {
         return (all, FirstWins::default());
     };
-    let range = shard.range(all.len());
-    let mut first = FirstWins::default();
+    let mut info: Vec<Option<(String, bool)>> = Vec::with_capacity(all.len());
     let _ = ordered_map(
-        &all[..range.start],
+        all,
         jobs,
-        |r| read_episode(r).ok().map(|p| p.task_id().to_string()),
-        |id| -> Result<(), ()> {
-            if let Some(id) = id {
-                let _ = first.claim(&id);
-            }
+        |r| {
+            read_episode(r)
+                .ok()
+                .map(|p| (p.task_id().to_string(), keeps(&p)))
+        },
+        |x| -> Result<(), ()> {
+            info.push(x);
             Ok(())
         },
     );
+    let kept: Vec<usize> = info
+        .iter()
+        .enumerate()
+        .filter(|(_, x)| matches!(x, Some((_, true))))
+        .map(|(i, _)| i)
+        .collect();
+    let range = shard.range(&kept, all.len());
+    let mut first = FirstWins::default();
+    for (id, _) in info[..range.start].iter().flatten() {
+        let _ = first.claim(id);
+    }
     (&all[range], first)
+}
+
+/// `keeps` for a stage with a task filter: valid episodes with a plan whose
+/// task type passes.
+pub fn keeps_task(task: &TaskFilter) -> impl Fn(&Parsed) -> bool + Sync + '_ {
+    move |p| matches!(p, Parsed::Episode(ep) if task.keeps(&ep.task_type))
 }
 
 #[cfg(test)]
@@ -160,19 +203,35 @@ mod tests {
     use super::*;
 
     #[test]
-    fn shards_cover_every_episode_once_in_order() {
+    fn shards_cover_every_episode_once_in_order_balanced_by_kept_ones() {
         for len in [0usize, 1, 2, 3, 7, 100, 7726] {
-            for n in 1..=9 {
-                let mut next = 0;
-                for i in 0..n {
-                    let r = Shard { index: i, count: n }.range(len);
-                    assert_eq!(r.start, next);
-                    assert!(r.len() <= len.div_ceil(n));
-                    next = r.end;
+            // All kept, none, every third, one stretch in the middle.
+            let patterns: Vec<Vec<usize>> = vec![
+                (0..len).collect(),
+                vec![],
+                (0..len).step_by(3).collect(),
+                (len / 3..len / 2).collect(),
+            ];
+            for kept in &patterns {
+                for n in 1..=9 {
+                    let mut next = 0;
+                    for i in 0..n {
+                        let r = Shard { index: i, count: n }.range(kept, len);
+                        assert_eq!(r.start, next, "len {len} n {n} i {i}");
+                        let mine = kept.iter().filter(|k| r.contains(k)).count();
+                        assert!(mine <= kept.len().div_ceil(n), "len {len} n {n} i {i}");
+                        next = r.end;
+                    }
+                    assert_eq!(next, len);
                 }
-                assert_eq!(next, len);
             }
         }
+        // Kept items in one stretch: the shards split that stretch.
+        let kept: Vec<usize> = (40..60).collect();
+        let r: Vec<_> = (0..4)
+            .map(|i| Shard { index: i, count: 4 }.range(&kept, 100))
+            .collect();
+        assert_eq!(r, [0..45, 45..50, 50..55, 55..100]);
     }
 
     #[test]
