@@ -434,3 +434,32 @@ fn bad_pipeline_files_and_flags_are_clear_errors() {
     assert_eq!(code, 1);
     assert!(err.contains("pass --set data="), "{err}");
 }
+
+#[test]
+fn rejected_episodes_give_exit_code_3_on_every_run_and_the_rest_is_written() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("alfred");
+    common::copy_tree(&common::fixture_data(), &data);
+    let bad = data.join("valid_seen/pick_two_obj_and_place-Bad-None-Sofa-1/trial_T0");
+    std::fs::create_dir_all(&bad).unwrap();
+    std::fs::write(bad.join("traj_data.json"), b"{\"task_id\": ").unwrap();
+    let out = tmp.path().join("out");
+    let set = format!("data={}", data.display());
+    for pass in ["first", "second"] {
+        let (code, table, err) = run_fixture(&out, &["--set", &set]);
+        assert_eq!(code, 3, "{pass} run:\n{table}\n{err}");
+        let st = statuses(&table);
+        let want = if pass == "first" { "ran" } else { "up to date" };
+        assert!(st.values().all(|s| s == want), "{pass} run:\n{table}");
+        assert!(table.contains("exit code 3"), "{table}");
+    }
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("manifest.json")).unwrap()).unwrap();
+    let errors = m["stages"]["labels"]["counts"]["errors"]
+        .as_array()
+        .unwrap();
+    assert_eq!(errors.len(), 1);
+    assert!(errors[0]["path"].as_str().unwrap().contains("trial_T0"));
+    assert_eq!(concat(&read_table(&out.join("episodes"))).num_rows(), 4);
+    assert!(out.join("metrics.md").exists());
+}
