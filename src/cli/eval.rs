@@ -44,6 +44,9 @@ pub struct EvalArgs {
     /// Worker threads [default: all cores].
     #[arg(long)]
     jobs: Option<usize>,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
 }
 
 fn read_grid(path: &PathBuf) -> anyhow::Result<HashMap<String, Vec<(i32, i32)>>> {
@@ -94,6 +97,7 @@ impl EvalArgs {
                 .unwrap_or_default(),
             out: a.out,
             jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
+            progress: !a.quiet,
         };
         Ok(cfg)
     }
@@ -155,6 +159,9 @@ pub struct RolloutsArgs {
     /// OUT with a `.shard-IIIII-of-NNNNN` suffix before the extension.
     #[arg(long, value_parser = super::labels::parse_shard)]
     shard: Option<crate::pipeline::shard::Shard>,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
 }
 
 impl RolloutsArgs {
@@ -174,6 +181,7 @@ impl RolloutsArgs {
             jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
             shard: a.shard,
             tmp_dir: None,
+            progress: !a.quiet,
         })
     }
 }

@@ -40,6 +40,8 @@ pub struct EvalConfig {
     pub out: PathBuf,
     /// Worker threads.
     pub jobs: usize,
+    /// A progress bar while the episodes are read.
+    pub progress: bool,
 }
 
 /// Every episode with a plan in the data tree, by task id, and the cells
@@ -52,8 +54,13 @@ pub struct EpisodeIndex {
 }
 
 /// Reads every episode of `data` (all splits): the first of a task_id wins.
-pub fn index_episodes(data: &Path, jobs: usize) -> Result<EpisodeIndex, StageError> {
+pub fn index_episodes(
+    data: &Path,
+    jobs: usize,
+    progress: bool,
+) -> Result<EpisodeIndex, StageError> {
     let refs = list_episodes(data, None)?;
+    let pb = crate::pipeline::progress::bar(refs.len() as u64, "episodes", progress);
     let mut episodes = HashMap::new();
     let mut expert_cells: HashMap<String, HashSet<(i32, i32)>> = HashMap::new();
     ordered_map(
@@ -69,6 +76,7 @@ pub fn index_episodes(data: &Path, jobs: usize) -> Result<EpisodeIndex, StageErr
             _ => None,
         },
         |item| -> Result<(), StageError> {
+            pb.inc(1);
             if let Some((split, ep, cells)) = item {
                 expert_cells
                     .entry(ep.floor_plan.clone())
@@ -79,6 +87,7 @@ pub fn index_episodes(data: &Path, jobs: usize) -> Result<EpisodeIndex, StageErr
             Ok(())
         },
     )?;
+    pb.finish_and_clear();
     Ok(EpisodeIndex {
         episodes,
         expert_cells,
@@ -121,7 +130,7 @@ fn unit_key(r: &Rollout) -> (String, usize, Mode, Option<usize>) {
 /// Runs the stage.
 pub fn run(cfg: &EvalConfig) -> Result<EvalSummary, StageError> {
     let start = Instant::now();
-    let index = index_episodes(&cfg.data, cfg.jobs)?;
+    let index = index_episodes(&cfg.data, cfg.jobs, cfg.progress)?;
     let mut report = RunReport::default();
     let mut rows: Vec<UnitScore> = Vec::new();
     let mut records: Vec<Rollout> = Vec::new();

@@ -66,6 +66,8 @@ pub struct RolloutsConfig {
     pub shard: Option<Shard>,
     /// Where the temporary file goes (default: beside the output).
     pub tmp_dir: Option<PathBuf>,
+    /// A progress bar.
+    pub progress: bool,
 }
 
 impl RolloutsConfig {
@@ -123,6 +125,7 @@ pub fn run(cfg: &RolloutsConfig) -> Result<(RunReport, usize), StageError> {
     let mut text = String::new();
     let mut n = 0;
     let mut report = RunReport::default();
+    let pb = crate::pipeline::progress::bar(refs.len() as u64, "rollouts", cfg.progress);
     ordered_map(
         refs,
         cfg.jobs,
@@ -130,6 +133,7 @@ pub fn run(cfg: &RolloutsConfig) -> Result<(RunReport, usize), StageError> {
         |res| -> Result<(), StageError> {
             let path = &refs[report.read as usize].path;
             report.read += 1;
+            pb.inc(1);
             let parsed = res.and_then(|(id, p)| first.claim(&id).map(|()| p));
             match parsed {
                 Ok(Parsed::Episode(ep)) => {
@@ -142,11 +146,12 @@ pub fn run(cfg: &RolloutsConfig) -> Result<(RunReport, usize), StageError> {
                     }
                 }
                 Ok(Parsed::NoPlan { .. }) => {}
-                Err(e) => report.record(path, &e, |line| eprintln!("{line}")),
+                Err(e) => report.record(path, &e, |line| pb.suspend(|| eprintln!("{line}"))),
             }
             Ok(())
         },
     )?;
+    pb.finish_and_clear();
     write_atomic_in(&cfg.out_file(), text.as_bytes(), cfg.tmp_dir.as_deref())
         .map_err(|e: IoError| StageError::Io(e))?;
     Ok((report, n))

@@ -575,7 +575,8 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunSummary> {
                     if let (Some(j), true) = (opts.jobs, spec.kind != Kind::Show) {
                         argv.extend(["--jobs".into(), j.to_string()]);
                     }
-                    if !opts.progress && matches!(spec.kind, Kind::Labels | Kind::Panoramas) {
+                    let quiet = argv.iter().any(|a| a == "--quiet");
+                    if !opts.progress && spec.kind != Kind::Show && !quiet {
                         argv.push("--quiet".into());
                     }
                     let outcome = execute(spec, &argv, &tmp)?;
