@@ -116,7 +116,6 @@ pub fn assemble(
     for id in receptacles {
         add_id(id, 0.0, &mut objects);
     }
-    let n_receptacles = objects.len();
     match &ep.object_poses {
         Some(Ok(poses)) => {
             for p in poses {
@@ -133,22 +132,35 @@ pub fn assemble(
             add_id(id, 0.0, &mut objects);
         }
     }
-    // The smallest receptacle box holding each other object's centre.
-    for k in n_receptacles..objects.len() {
+    keep_out_of_reachable_cells(&mut objects, layout, floor_y);
+    // The smallest larger box holding each object's centre: a receptacle
+    // (ALFRED's interaction frames see inside opened ones), or a counter,
+    // table or shelf whose fitted box rises above what stands on it.
+    let vol = |o: &SceneObject| o.half[0] * o.half[1] * o.half[2];
+    for k in 0..objects.len() {
         let c = objects[k].center;
         let inside = |r: &SceneObject| (0..3).all(|a| (c[a] - r.center[a]).abs() <= r.half[a]);
-        objects[k].container =
-            (0..n_receptacles)
-                .filter(|&r| inside(&objects[r]))
-                .min_by(|&a, &b| {
-                    let vol = |o: &SceneObject| o.half[0] * o.half[1] * o.half[2];
-                    vol(&objects[a]).total_cmp(&vol(&objects[b]))
-                });
+        let own = vol(&objects[k]);
+        objects[k].container = (0..objects.len())
+            .filter(|&r| r != k && vol(&objects[r]) > own && inside(&objects[r]))
+            .min_by(|&a, &b| {
+                vol(&objects[a])
+                    .total_cmp(&vol(&objects[b]))
+                    .then(a.cmp(&b))
+            });
     }
-    // Floor: one slab under the reachable area's box (plus a margin).
+    // Floor: one slab under the reachable area's box (plus a margin) and
+    // every object (the walls must not hide what stands against them).
     let (minx, minz, maxx, maxz) = layout.bbox;
-    let (x0, x1) = ((minx as f64 - 2.0) * GRID, (maxx as f64 + 2.0) * GRID);
-    let (z0, z1) = ((minz as f64 - 2.0) * GRID, (maxz as f64 + 2.0) * GRID);
+    let (mut x0, mut x1) = ((minx as f64 - 2.0) * GRID, (maxx as f64 + 2.0) * GRID);
+    let (mut z0, mut z1) = ((minz as f64 - 2.0) * GRID, (maxz as f64 + 2.0) * GRID);
+    for o in &objects {
+        let r = o.half[0].hypot(o.half[2]) + 0.05;
+        x0 = x0.min(o.center[0] - r);
+        x1 = x1.max(o.center[0] + r);
+        z0 = z0.min(o.center[2] - r);
+        z1 = z1.max(o.center[2] + r);
+    }
     objects.push(SceneObject {
         id: "Floor".into(),
         class: "Floor".into(),
@@ -177,6 +189,72 @@ pub fn assemble(
     objects.push(wall([x0 - t, cz], t, hz));
     objects.push(wall([x1 + t, cz], t, hz));
     Ok(Scene { objects })
+}
+
+/// How far (metres) an object's footprint stays from a reachable grid point:
+/// the agent stands there, so nothing standing on the floor overlaps it.
+pub const AGENT_CLEARANCE: f64 = 0.15;
+/// The smallest half extent a box is cut down to.
+const MIN_HALF: f64 = 0.05;
+/// Boxes whose bottom is this high above the floor hang over the agent and
+/// are left alone.
+const OVERHEAD: f64 = 1.6;
+
+/// Cuts each object's footprint so no reachable cell of the layout lies
+/// within [`AGENT_CLEARANCE`] of it: the class sizes are medians, and a
+/// large object (a fridge, a counter) at its median size would often swallow
+/// the very cells the agent stands on, the camera then seeing it from inside.
+/// A cut moves the one face nearest the cell (the side that keeps more
+/// area), so the box keeps its far side (against the wall) and its height.
+/// An object whose position is itself on a reachable cell is left alone.
+fn keep_out_of_reachable_cells(objects: &mut [SceneObject], layout: &Layout, floor_y: f64) {
+    let mut cells: Vec<(i32, i32)> = layout.cells.iter().copied().collect();
+    cells.sort_unstable();
+    let points: Vec<(f64, f64)> = cells
+        .iter()
+        .map(|&(gx, gz)| (gx as f64 * GRID, gz as f64 * GRID))
+        .collect();
+    let m = AGENT_CLEARANCE;
+    for o in objects.iter_mut() {
+        if o.kind != Kind::Object || o.center[1] - o.half[1] > floor_y + OVERHEAD {
+            continue;
+        }
+        let (s, c) = o.yaw_deg.to_radians().sin_cos();
+        // Extents from the centre along local -x, +x, -z, +z.
+        let mut ext = [o.half[0], o.half[0], o.half[2], o.half[2]];
+        let reach = o.half[0].hypot(o.half[2]) + m;
+        for &(px, pz) in &points {
+            let (dx, dz) = (px - o.center[0], pz - o.center[2]);
+            if dx.abs() > reach || dz.abs() > reach {
+                continue;
+            }
+            let (lx, lz) = (dx * c - dz * s, dx * s + dz * c);
+            let inside = lx > -ext[0] - m && lx < ext[1] + m && lz > -ext[2] - m && lz < ext[3] + m;
+            if !inside {
+                continue;
+            }
+            let (ix, nx) = if lx >= 0.0 { (1, lx - m) } else { (0, -lx - m) };
+            let (iz, nz) = if lz >= 0.0 { (3, lz - m) } else { (2, -lz - m) };
+            // Half-box coordinates: a cut leaves the opposite extent.
+            let area_x = (nx + ext[1 - ix]) * (ext[2] + ext[3]);
+            let area_z = (ext[0] + ext[1]) * (nz + ext[5 - iz]);
+            let ok_x = nx + ext[1 - ix] >= 2.0 * MIN_HALF;
+            let ok_z = nz + ext[5 - iz] >= 2.0 * MIN_HALF;
+            match (ok_x, ok_z) {
+                (true, true) if area_x >= area_z => ext[ix] = nx,
+                (true, true) => ext[iz] = nz,
+                (true, false) => ext[ix] = nx,
+                (false, true) => ext[iz] = nz,
+                (false, false) => {}
+            }
+        }
+        // Re-centre the box on what is left.
+        let (cx, cz) = ((ext[1] - ext[0]) / 2.0, (ext[3] - ext[2]) / 2.0);
+        o.center[0] += cx * c + cz * s;
+        o.center[2] += -cx * s + cz * c;
+        o.half[0] = (ext[0] + ext[1]) / 2.0;
+        o.half[2] = (ext[2] + ext[3]) / 2.0;
+    }
 }
 
 /// A floor plan's layout and receptacle ids.
@@ -219,6 +297,56 @@ impl FloorPlans {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn object(center: [f64; 3], half: [f64; 3], yaw: f64) -> SceneObject {
+        SceneObject {
+            id: "Fridge|+00.50|+00.00|+00.00".into(),
+            class: "Fridge".into(),
+            center,
+            half,
+            yaw_deg: yaw,
+            kind: Kind::Object,
+            container: None,
+        }
+    }
+
+    #[test]
+    fn objects_keep_out_of_the_cells_the_agent_stands_on() {
+        // The agent may stand at x = 0 and x = -0.25 (z = 0); a fridge at
+        // x = 0.5 with its median size (1 m) would swallow x = 0.
+        let layout = Layout::from_points(&[(0.0, 0.0), (-0.25, 0.0)]).unwrap();
+        for yaw in [0.0, 90.0, 180.0, 270.0] {
+            let mut objs = vec![object([0.5, 0.9, 0.0], [0.5, 0.9, 0.5], yaw)];
+            keep_out_of_reachable_cells(&mut objs, &layout, 0.0);
+            let o = &objs[0];
+            let near = o.center[0]
+                - if yaw == 0.0 || yaw == 180.0 {
+                    o.half[0]
+                } else {
+                    o.half[2]
+                };
+            let far = o.center[0]
+                + if yaw == 0.0 || yaw == 180.0 {
+                    o.half[0]
+                } else {
+                    o.half[2]
+                };
+            assert!(
+                (near - AGENT_CLEARANCE).abs() < 1e-9,
+                "yaw {yaw}: near face {near}"
+            );
+            assert!((far - 1.0).abs() < 1e-9, "yaw {yaw}: far face {far}");
+            assert_eq!(o.half[1], 0.9, "the height is kept");
+        }
+        // Hanging over the agent (bottom 1.7 m up): left alone.
+        let mut objs = vec![object([0.5, 2.0, 0.0], [0.5, 0.3, 0.5], 0.0)];
+        keep_out_of_reachable_cells(&mut objs, &layout, 0.0);
+        assert_eq!(objs[0].half[0], 0.5);
+        // Standing on a reachable cell itself: nothing sensible to cut.
+        let mut objs = vec![object([0.0, 0.3, 0.0], [0.1, 0.3, 0.1], 0.0)];
+        keep_out_of_reachable_cells(&mut objs, &layout, 0.0);
+        assert_eq!(objs[0].half, [0.1, 0.3, 0.1]);
+    }
 
     #[test]
     fn classes_of_ids() {

@@ -34,6 +34,10 @@ pub struct CalibrateArgs {
     /// Also write the fidelity report (Markdown) to this file.
     #[arg(long)]
     report_out: Option<PathBuf>,
+    /// Also write every fidelity sample (target, THOR's box, the proxy's box,
+    /// IoU) as CSV to this file.
+    #[arg(long)]
+    samples_out: Option<PathBuf>,
     /// Worker threads [default: all cores].
     #[arg(long)]
     jobs: Option<usize>,
@@ -48,6 +52,7 @@ pub fn run(a: CalibrateArgs) -> anyhow::Result<u8> {
         out: a.out,
         report_split: a.report,
         report_out: a.report_out,
+        samples_out: a.samples_out,
         jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
     };
     let (table, report) = run_stage(&cfg).context("calibrate")?;

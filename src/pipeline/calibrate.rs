@@ -31,6 +31,8 @@ pub struct CalibrateConfig {
     pub report_split: Option<String>,
     /// Write the report here too.
     pub report_out: Option<PathBuf>,
+    /// Write every fidelity sample (both boxes) as CSV here.
+    pub samples_out: Option<PathBuf>,
     /// Worker threads.
     pub jobs: usize,
 }
@@ -101,6 +103,13 @@ pub fn run(cfg: &CalibrateConfig) -> Result<(SizeTable, Option<String>), StageEr
     let md = fidelity_markdown(&all, split);
     if let Some(p) = &cfg.report_out {
         write_atomic(p, md.as_bytes())?;
+    }
+    if let Some(p) = &cfg.samples_out {
+        let mut csv = FidelitySample::CSV_HEADER.to_string();
+        for s in &all {
+            csv.push_str(&s.csv_line());
+        }
+        write_atomic(p, csv.as_bytes())?;
     }
     Ok((table, Some(md)))
 }

@@ -150,6 +150,34 @@ pub struct FidelitySample {
     pub centre_inside: bool,
     /// The proxy detected the target at all.
     pub detected: bool,
+    /// The episode, step and target id.
+    pub place: (String, usize, String),
+    /// THOR's stored box.
+    pub thor: [i32; 4],
+    /// The proxy's box of the target, if detected.
+    pub proxy: Option<[i32; 4]>,
+}
+
+impl FidelitySample {
+    /// A CSV line: task_id,t,target,class,thor x1..y2,proxy x1..y2,iou,centre_inside.
+    pub fn csv_line(&self) -> String {
+        let b = |r: [i32; 4]| format!("{},{},{},{}", r[0], r[1], r[2], r[3]);
+        format!(
+            "{},{},{},{},{},{},{:.4},{}\n",
+            self.place.0,
+            self.place.1,
+            self.place.2,
+            self.class,
+            b(self.thor),
+            self.proxy.map_or(",,,".to_string(), b),
+            self.iou,
+            self.centre_inside
+        )
+    }
+
+    /// The CSV header of [`FidelitySample::csv_line`].
+    pub const CSV_HEADER: &'static str =
+        "task_id,t,target,class,thor_x1,thor_y1,thor_x2,thor_y2,proxy_x1,proxy_y1,proxy_x2,proxy_y2,iou,centre_inside\n";
 }
 
 /// IoU of two boxes with inclusive pixel corners.
@@ -215,6 +243,9 @@ pub fn fidelity_samples(
                             iou: iou(p, bbox),
                             centre_inside: inside,
                             detected: true,
+                            place: (ep.task_id.clone(), it.t, t.clone()),
+                            thor: bbox,
+                            proxy: Some(p),
                         }
                     }
                     None => FidelitySample {
@@ -222,6 +253,9 @@ pub fn fidelity_samples(
                         iou: 0.0,
                         centre_inside: false,
                         detected: false,
+                        place: (ep.task_id.clone(), it.t, t.clone()),
+                        thor: bbox,
+                        proxy: None,
                     },
                 };
                 out.push(sample);
