@@ -76,6 +76,21 @@ pub fn load_openable(dir: &Path, floor_plan: &str) -> Result<Vec<String>, String
     Ok(v.into_keys().collect())
 }
 
+/// Classes drawn as a thin slab whose top is at the id position.
+pub const SURFACES: [&str; 6] = [
+    "CounterTop",
+    "DiningTable",
+    "SideTable",
+    "CoffeeTable",
+    "Desk",
+    "Shelf",
+];
+/// Classes drawn as a thin slab at the top of their fitted box (their id
+/// position is the parent sink's or bathtub's).
+pub const BASINS: [&str; 2] = ["SinkBasin", "BathtubBasin"];
+/// The slab's thickness in metres.
+const SURFACE_THICKNESS: f64 = 0.06;
+
 /// Height of the proxy walls in metres.
 const WALL_HEIGHT: f64 = 2.6;
 
@@ -89,6 +104,9 @@ pub fn assemble(
     sizes: &SizeTable,
 ) -> Result<Scene, String> {
     let mut objects = Vec::new();
+    // Per object, the height range that holds what is inside it: its box,
+    // or for a basin drawn as its opening, the fitted box below it.
+    let mut holds: Vec<(f64, f64)> = Vec::new();
     let mut seen: HashSet<String> = HashSet::new();
     let floor_y = ep.init_y - 0.9;
     let mut add_id = |id: &str, yaw: f64, objects: &mut Vec<SceneObject>| {
@@ -99,10 +117,25 @@ pub fn assemble(
             return;
         };
         let class = class_of(id);
-        let size = sizes.size(&class);
+        let mut size = sizes.size(&class);
         // THOR positions are pivots: the fitted offset puts the box centre
         // where ALFRED's boxes say it is; never below the floor.
-        let cy = (y + sizes.offset(&class)).max(floor_y + size[1] / 2.0);
+        let mut cy = (y + sizes.offset(&class)).max(floor_y + size[1] / 2.0);
+        if SURFACES.contains(&class.as_str()) {
+            // Seen from above, a surface's box in the image spans its depth,
+            // which the fit takes for height; as a tall box it would hide the
+            // cabinets and drawers below it. Its position is its top.
+            size[1] = SURFACE_THICKNESS;
+            cy = y - SURFACE_THICKNESS / 2.0;
+        }
+        let hold = (cy - size[1] / 2.0, cy + size[1] / 2.0);
+        if BASINS.contains(&class.as_str()) {
+            // A basin's box is its opening, seen from above: a slab at the
+            // top of the fitted box; what lies in the basin is drawn over it.
+            cy += size[1] / 2.0 - SURFACE_THICKNESS / 2.0;
+            size[1] = SURFACE_THICKNESS;
+        }
+        holds.push(hold);
         objects.push(SceneObject {
             id: id.to_string(),
             class,
@@ -134,20 +167,26 @@ pub fn assemble(
     }
     keep_out_of_reachable_cells(&mut objects, layout, floor_y);
     // The smallest larger box holding each object's centre: a receptacle
-    // (ALFRED's interaction frames see inside opened ones), or a counter,
-    // table or shelf whose fitted box rises above what stands on it.
-    let vol = |o: &SceneObject| o.half[0] * o.half[1] * o.half[2];
-    for k in 0..objects.len() {
-        let c = objects[k].center;
-        let inside = |r: &SceneObject| (0..3).all(|a| (c[a] - r.center[a]).abs() <= r.half[a]);
-        let own = vol(&objects[k]);
-        objects[k].container = (0..objects.len())
-            .filter(|&r| r != k && vol(&objects[r]) > own && inside(&objects[r]))
-            .min_by(|&a, &b| {
-                vol(&objects[a])
-                    .total_cmp(&vol(&objects[b]))
-                    .then(a.cmp(&b))
-            });
+    // (ALFRED's interaction frames see inside opened ones), a basin, or any
+    // box whose fitted size rises above what stands on it.
+    let vol = |i: usize| objects[i].half[0] * objects[i].half[2] * (holds[i].1 - holds[i].0);
+    let holds_centre = |r: usize, c: [f64; 3]| {
+        let o = &objects[r];
+        (c[0] - o.center[0]).abs() <= o.half[0]
+            && (c[2] - o.center[2]).abs() <= o.half[2]
+            && c[1] >= holds[r].0
+            && c[1] <= holds[r].1
+    };
+    let containers: Vec<Option<usize>> = (0..objects.len())
+        .map(|k| {
+            let c = objects[k].center;
+            (0..objects.len())
+                .filter(|&r| r != k && vol(r) > vol(k) && holds_centre(r, c))
+                .min_by(|&a, &b| vol(a).total_cmp(&vol(b)).then(a.cmp(&b)))
+        })
+        .collect();
+    for (o, c) in objects.iter_mut().zip(containers) {
+        o.container = c;
     }
     // Floor: one slab under the reachable area's box (plus a margin) and
     // every object (the walls must not hide what stands against them).

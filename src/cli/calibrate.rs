@@ -38,6 +38,11 @@ pub struct CalibrateArgs {
     /// IoU) as CSV to this file.
     #[arg(long)]
     samples_out: Option<PathBuf>,
+    /// Render-in-the-loop refinement passes: render the fitted boxes at the
+    /// fit splits' interaction frames and correct each class's size by the
+    /// median ratio of the proxy's boxes to THOR's.
+    #[arg(long, default_value_t = 3)]
+    refine: usize,
     /// Worker threads [default: all cores].
     #[arg(long)]
     jobs: Option<usize>,
@@ -53,6 +58,7 @@ pub fn run(a: CalibrateArgs) -> anyhow::Result<u8> {
         report_split: a.report,
         report_out: a.report_out,
         samples_out: a.samples_out,
+        refine: a.refine,
         jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
     };
     let (table, report) = run_stage(&cfg).context("calibrate")?;

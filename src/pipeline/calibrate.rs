@@ -10,7 +10,7 @@ use crate::detect::oracle::OracleDetector;
 use crate::io::write_atomic;
 use crate::pipeline::labels::StageError;
 use crate::render::calibrate::{
-    fidelity_markdown, fidelity_samples, fit, size_samples, ClassSamples, FidelitySample,
+    fidelity_markdown, fidelity_samples, fit, refine, size_samples, ClassSamples, FidelitySample,
 };
 use crate::render::proxy::ProxyRenderer;
 use crate::render::sizes::SizeTable;
@@ -33,8 +33,42 @@ pub struct CalibrateConfig {
     pub report_out: Option<PathBuf>,
     /// Write every fidelity sample (both boxes) as CSV here.
     pub samples_out: Option<PathBuf>,
+    /// Render-in-the-loop refinement passes on the fit splits.
+    pub refine: usize,
     /// Worker threads.
     pub jobs: usize,
+}
+
+/// The fidelity samples of every episode of `refs` under `table`.
+fn fidelity_over(
+    refs: &[crate::alfred::source::EpisodeRef],
+    plans: &FloorPlans,
+    table: &SizeTable,
+    jobs: usize,
+) -> Result<Vec<FidelitySample>, StageError> {
+    let mut all: Vec<FidelitySample> = Vec::new();
+    ordered_map(
+        refs,
+        jobs,
+        |r| {
+            let Ok(Parsed::Episode(ep)) = read_episode_full(r) else {
+                return Vec::new();
+            };
+            let fp = plans.get(&ep.floor_plan);
+            let Ok((layout, receptacles)) = fp.as_ref() else {
+                return Vec::new();
+            };
+            match assemble(&ep, receptacles, layout, table) {
+                Ok(scene) => fidelity_samples(&ep, &scene, &ProxyRenderer, &OracleDetector),
+                Err(_) => Vec::new(),
+            }
+        },
+        |v| -> Result<(), StageError> {
+            all.extend(v);
+            Ok(())
+        },
+    )?;
+    Ok(all)
 }
 
 /// Fits the table; returns it and, when asked, the fidelity report.
@@ -64,12 +98,18 @@ pub fn run(cfg: &CalibrateConfig) -> Result<(SizeTable, Option<String>), StageEr
         },
     )?;
     let source = format!(
-        "alfred-prep calibrate {}: median interaction-box size per class over {} ({} episodes)",
+        "alfred-prep calibrate {}: median interaction-box size per class over {} ({} episodes), {} render-in-the-loop refinement passes",
         env!("CARGO_PKG_VERSION"),
         cfg.fit_splits.join(","),
-        refs.len()
+        refs.len(),
+        cfg.refine
     );
-    let table = fit(samples, 3, source);
+    let mut table = fit(samples, 3, source);
+    let plans = FloorPlans::new(&cfg.layouts);
+    for _ in 0..cfg.refine {
+        let s = fidelity_over(&refs, &plans, &table, cfg.jobs)?;
+        table = refine(table, &s, 3);
+    }
     let mut text = serde_json::to_string_pretty(&table).expect("JSON serialises");
     text.push('\n');
     write_atomic(&cfg.out, text.as_bytes())?;
@@ -77,29 +117,7 @@ pub fn run(cfg: &CalibrateConfig) -> Result<(SizeTable, Option<String>), StageEr
         return Ok((table, None));
     };
     let refs = list_episodes(&cfg.data, Some(std::slice::from_ref(split)))?;
-    let plans = FloorPlans::new(&cfg.layouts);
-    let mut all: Vec<FidelitySample> = Vec::new();
-    ordered_map(
-        &refs,
-        cfg.jobs,
-        |r| {
-            let Ok(Parsed::Episode(ep)) = read_episode_full(r) else {
-                return Vec::new();
-            };
-            let fp = plans.get(&ep.floor_plan);
-            let Ok((layout, receptacles)) = fp.as_ref() else {
-                return Vec::new();
-            };
-            match assemble(&ep, receptacles, layout, &table) {
-                Ok(scene) => fidelity_samples(&ep, &scene, &ProxyRenderer, &OracleDetector),
-                Err(_) => Vec::new(),
-            }
-        },
-        |v| -> Result<(), StageError> {
-            all.extend(v);
-            Ok(())
-        },
-    )?;
+    let all = fidelity_over(&refs, &plans, &table, cfg.jobs)?;
     let md = fidelity_markdown(&all, split);
     if let Some(p) = &cfg.report_out {
         write_atomic(p, md.as_bytes())?;

@@ -18,7 +18,7 @@ use crate::replay::replay;
 use crate::scene::{class_of, Scene};
 
 /// Version of the fitting method, recorded in the table.
-pub const FIT_VERSION: u32 = 1;
+pub const FIT_VERSION: u32 = 2;
 
 /// The camera of view `view` (0..7, 45 degrees apart) at a pose.
 pub fn view_camera(pose: &Pose, y_agent: f64, view: u8) -> Camera {
@@ -137,6 +137,48 @@ pub fn fit(
         classes,
         offsets,
     }
+}
+
+/// One refinement pass: renders the fitted boxes at the fit split's
+/// interaction frames and divides each class's width (and depth) and height
+/// by the median ratio of the proxy's box to THOR's. A box drawn in 3-D
+/// shows its top face as well as its front, so sizes read straight off
+/// THOR's 2-D boxes draw too large; this is measured, not assumed. Only
+/// boxes clear of the image border on both sides count; ratios are clamped
+/// to [0.5, 2] per pass; surfaces and basins (drawn as slabs) keep their
+/// height.
+pub fn refine(mut table: SizeTable, samples: &[FidelitySample], min_samples: usize) -> SizeTable {
+    let clear = |b: [i32; 4]| b[0] > 0 && b[1] > 0 && b[2] < 299 && b[3] < 299;
+    let mut ratios: BTreeMap<&str, (Vec<f64>, Vec<f64>)> = BTreeMap::new();
+    for s in samples {
+        let Some(p) = s.proxy else { continue };
+        if !clear(p) || !clear(s.thor) {
+            continue;
+        }
+        let dim = |b: [i32; 4]| (((b[2] - b[0] + 1) as f64), ((b[3] - b[1] + 1) as f64));
+        let ((pw, ph), (tw, th)) = (dim(p), dim(s.thor));
+        let e = ratios.entry(&s.class).or_default();
+        e.0.push(pw / tw);
+        e.1.push(ph / th);
+    }
+    let r = |v: f64| (v * 1000.0).round() / 1000.0;
+    for (class, (mut rw, mut rh)) in ratios {
+        if rw.len() < min_samples {
+            continue;
+        }
+        let Some(size) = table.classes.get_mut(class) else {
+            continue;
+        };
+        let kw = median(&mut rw).clamp(0.5, 2.0);
+        let kh = median(&mut rh).clamp(0.5, 2.0);
+        size[0] = r(size[0] / kw);
+        size[2] = r(size[2] / kw);
+        let slab = crate::scene::SURFACES.contains(&class) || crate::scene::BASINS.contains(&class);
+        if !slab {
+            size[1] = r(size[1] / kh);
+        }
+    }
+    table
 }
 
 /// One fidelity measurement.
@@ -307,6 +349,51 @@ pub fn fidelity_markdown(samples: &[FidelitySample], split: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn sample(class: &str, thor: [i32; 4], proxy: [i32; 4]) -> FidelitySample {
+        FidelitySample {
+            class: class.into(),
+            iou: iou(thor, proxy),
+            centre_inside: true,
+            detected: true,
+            place: ("t".into(), 0, class.into()),
+            thor,
+            proxy: Some(proxy),
+        }
+    }
+
+    #[test]
+    fn refinement_divides_sizes_by_the_drawn_to_thor_ratio() {
+        let mut table = SizeTable {
+            version: FIT_VERSION,
+            source: String::new(),
+            default: [0.3, 0.3, 0.3],
+            classes: BTreeMap::from([
+                ("Mug".to_string(), [0.2, 0.3, 0.2]),
+                ("CounterTop".to_string(), [1.0, 0.06, 1.0]),
+            ]),
+            offsets: BTreeMap::new(),
+        };
+        // Proxy boxes twice as wide and 1.5 times as tall as THOR's; one
+        // border-cut sample that would say otherwise is ignored.
+        let mut v = vec![sample("Mug", [100, 100, 109, 119], [95, 95, 114, 124]); 3];
+        v.push(sample("Mug", [0, 100, 9, 119], [0, 100, 99, 299]));
+        v.extend(vec![
+            sample(
+                "CounterTop",
+                [50, 50, 99, 69],
+                [25, 40, 124, 79]
+            );
+            3
+        ]);
+        table = refine(table, &v, 3);
+        assert_eq!(table.classes["Mug"], [0.1, 0.2, 0.1]);
+        // A surface keeps its slab height.
+        assert_eq!(table.classes["CounterTop"], [0.5, 0.06, 0.5]);
+        // Too few samples: unchanged.
+        let t2 = refine(table.clone(), &v[..2], 3);
+        assert_eq!(t2.classes["Mug"], [0.1, 0.2, 0.1]);
+    }
 
     #[test]
     fn iou_of_inclusive_boxes() {
