@@ -451,7 +451,7 @@ fn merge(
                 text.extend(std::fs::read(&f.path).with_context(|| f.path.clone())?);
             }
             write_atomic_in(&out, &text, Some(tmp))?;
-            let w = written(&out, None)?;
+            let sha = crate::io::parquet::sha256_hex(&text);
             Ok((
                 Outcome {
                     exit_code,
@@ -462,9 +462,9 @@ fn merge(
                         out.display()
                     ),
                     entry: Value::Null,
-                    outputs: vec![(out.clone(), Some(w.sha256.clone()))],
+                    outputs: vec![(out.clone(), Some(sha))],
                 },
-                vec![w],
+                Vec::new(),
             ))
         }
         _ => {
