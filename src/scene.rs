@@ -232,7 +232,7 @@ pub fn assemble(
 
 /// How far (metres) an object's footprint stays from a reachable grid point:
 /// the agent stands there, so nothing standing on the floor overlaps it.
-pub const AGENT_CLEARANCE: f64 = 0.15;
+pub const AGENT_CLEARANCE: f64 = 0.2;
 /// The smallest half extent a box is cut down to.
 const MIN_HALF: f64 = 0.05;
 /// Boxes whose bottom is this high above the floor hang over the agent and
@@ -382,8 +382,9 @@ mod tests {
         keep_out_of_reachable_cells(&mut objs, &layout, 0.0);
         assert_eq!(objs[0].half[0], 0.5);
         // Standing on a reachable cell itself: nothing sensible to cut.
+        let alone = Layout::from_points(&[(0.0, 0.0)]).unwrap();
         let mut objs = vec![object([0.0, 0.3, 0.0], [0.1, 0.3, 0.1], 0.0)];
-        keep_out_of_reachable_cells(&mut objs, &layout, 0.0);
+        keep_out_of_reachable_cells(&mut objs, &alone, 0.0);
         assert_eq!(objs[0].half, [0.1, 0.3, 0.1]);
     }
 
