@@ -191,7 +191,8 @@ fn execute(spec: &StageSpec, argv: &[String], tmp: &Path) -> anyhow::Result<Outc
 struct Fingerprints<'a> {
     pipeline: &'a Pipeline,
     digests: HashMap<PathBuf, String>,
-    memo: HashMap<(usize, Mode), String>,
+    /// Per (stage, mode): the fingerprint and what it covers.
+    memo: HashMap<(usize, Mode), (String, Value)>,
 }
 
 impl<'a> Fingerprints<'a> {
@@ -260,25 +261,28 @@ impl<'a> Fingerprints<'a> {
     /// The fingerprint of stage `idx` in `mode`; for a merged episode stage,
     /// the hash of its shard records' fingerprints.
     fn get(&mut self, idx: usize, mode: Mode) -> anyhow::Result<String> {
+        Ok(self.get_with_inputs(idx, mode)?.0)
+    }
+
+    /// The fingerprint and the JSON it is the hash of (computed once).
+    fn get_with_inputs(&mut self, idx: usize, mode: Mode) -> anyhow::Result<(String, Value)> {
         if let Some(f) = self.memo.get(&(idx, mode)) {
             return Ok(f.clone());
         }
         let spec = &self.pipeline.stages[idx];
-        let fp = match mode {
+        let covered = match mode {
             Mode::Merge(n) if spec.kind.shardable() => {
                 let shards = shard_records(self.pipeline, spec, n)?;
-                fingerprint(&json!({
+                json!({
                     "merge": n,
                     "shards": shards.iter().map(|r| r.fingerprint.clone()).collect::<Vec<_>>(),
-                }))
+                })
             }
-            _ => {
-                let j = self.inputs_json(idx, mode)?;
-                fingerprint(&j)
-            }
+            _ => self.inputs_json(idx, mode)?,
         };
-        self.memo.insert((idx, mode), fp.clone());
-        Ok(fp)
+        let entry = (fingerprint(&covered), covered);
+        self.memo.insert((idx, mode), entry.clone());
+        Ok(entry)
     }
 }
 
@@ -552,7 +556,7 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunSummary> {
         let rec_path = record_path(&pipeline.out, &spec.name, qualifier.as_deref());
         let tmp = state_tmp(&pipeline.out, &spec.name, qualifier.as_deref());
         let result = (|| -> anyhow::Result<(Record, bool)> {
-            let fp = fps.get(idx, opts.mode)?;
+            let (fp, covered) = fps.get_with_inputs(idx, opts.mode)?;
             if !opts.force {
                 if let Some(rec) = Record::load(&rec_path) {
                     if rec.stale_because(&fp).is_none() {
@@ -580,8 +584,7 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunSummary> {
                         argv.push("--quiet".into());
                     }
                     let outcome = execute(spec, &argv, &tmp)?;
-                    let inputs = fps.inputs_json(idx, opts.mode)?;
-                    record_of(&outcome, inputs, fp)?
+                    record_of(&outcome, covered, fp)?
                 }
             };
             rec.save(&pipeline.out, &rec_path)?;
