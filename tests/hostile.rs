@@ -220,3 +220,227 @@ fn jobs_out_of_range_is_a_usage_error() {
     }
     assert!(!out.path().join("steps").exists());
 }
+
+/// Every file under `dir` with its bytes.
+fn tree(dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    let mut out = std::collections::BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(dir).unwrap().display().to_string();
+                out.insert(rel, std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn outputs_never_land_on_inputs() {
+    let data = data_copy();
+    let d = data.path();
+    let layouts = root().join("fixtures/layouts");
+    let before = tree(d);
+    let episode = d.join(EPISODE);
+    let e = episode.to_str().unwrap();
+    let ds = d.to_str().unwrap();
+    let ls = layouts.to_str().unwrap();
+    let inside = d.join("valid_seen/out");
+    let inside = inside.to_str().unwrap();
+    let in_layouts = layouts.join("out.png");
+    let in_layouts = in_layouts.to_str().unwrap();
+    let dotdot = format!("{ds}/valid_seen/../out");
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec!["rollouts", "--data", ds, "--out", e],
+            "is inside --data",
+        ),
+        (
+            vec![
+                "show",
+                "--data",
+                ds,
+                "--layouts",
+                ls,
+                "--task-id",
+                "trial_T20190906_190942_706186",
+                "--out",
+                e,
+            ],
+            "is inside --data",
+        ),
+        (
+            vec![
+                "show",
+                "--data",
+                ds,
+                "--layouts",
+                ls,
+                "--task-id",
+                "trial_T20190906_190942_706186",
+                "--out",
+                in_layouts,
+            ],
+            "is inside --layouts",
+        ),
+        (
+            vec![
+                "calibrate",
+                "--data",
+                ds,
+                "--layouts",
+                ls,
+                "--fit-splits",
+                "valid_seen",
+                "--out",
+                e,
+            ],
+            "is inside --data",
+        ),
+        (
+            vec![
+                "calibrate",
+                "--data",
+                ds,
+                "--layouts",
+                ls,
+                "--fit-splits",
+                "valid_seen",
+                "--out",
+                "/dev/null",
+                "--samples-out",
+                e,
+            ],
+            "--samples-out is inside --data",
+        ),
+        (
+            vec!["labels", "--data", ds, "--out", inside],
+            "is inside --data",
+        ),
+        (
+            vec!["labels", "--data", ds, "--out", ds],
+            "is the --data folder",
+        ),
+        (
+            vec!["labels", "--data", ds, "--out", &dotdot],
+            "is inside --data",
+        ),
+        (
+            vec!["panoramas", "--data", ds, "--layouts", ls, "--out", inside],
+            "is inside --data",
+        ),
+        (
+            vec![
+                "eval",
+                "--data",
+                ds,
+                "--layouts",
+                ls,
+                "--rollouts",
+                e,
+                "--out",
+                inside,
+            ],
+            "is inside --data",
+        ),
+    ];
+    for (args, want) in cases {
+        let (code, _, err) = run(&args);
+        assert_eq!(code, 1, "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+        assert!(
+            err.contains("never writes onto its inputs"),
+            "{args:?}: {err}"
+        );
+    }
+    assert!(tree(d) == before, "the data tree changed");
+    // An input inside the output folder stays legal.
+    let out = tempfile::tempdir().unwrap();
+    let o = out.path().to_str().unwrap();
+    let (code, _, err) = run(&["panoramas", "-q", "--data", ds, "--layouts", ls, "--out", o]);
+    assert_eq!(code, 0, "{err}");
+    let pano = out.path().join("panoramas");
+    let (code, err) = labels(d, out.path(), &["--panoramas", pano.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+}
+
+#[test]
+fn eval_rejects_a_name_given_twice() {
+    let out = tempfile::tempdir().unwrap();
+    let r = out.path().join("r.jsonl");
+    std::fs::write(&r, b"").unwrap();
+    let r = r.to_str().unwrap();
+    let o = out.path().join("o");
+    let (code, _, err) = run(&[
+        "eval",
+        "--rollouts",
+        r,
+        "--rollouts",
+        r,
+        "--name",
+        "a",
+        "--name",
+        "a",
+        "--out",
+        o.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("--name a is given twice"), "{err}");
+    assert!(!o.exists());
+}
+
+#[test]
+fn a_mistake_in_a_late_stage_stops_the_pipeline_before_its_first_stage() {
+    let tmp = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(root().join("pipelines/fixture.toml"))
+        .unwrap()
+        .replace(
+            "../fixtures",
+            &root().join("fixtures").display().to_string(),
+        )
+        .replace("task_id = ", "taskid = ");
+    let file = tmp.path().join("typo.toml");
+    std::fs::write(&file, text).unwrap();
+    let out = tmp.path().join("out");
+    let set = format!("out={}", out.display());
+    let (code, _, err) = run(&["run", "-q", file.to_str().unwrap(), "--set", &set]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("stage 'show'"), "{err}");
+    assert!(err.contains("nothing was run"), "{err}");
+    assert!(err.contains("--taskid"), "{err}");
+    assert!(!out.join("panoramas").exists(), "stage 1 ran");
+}
+
+#[test]
+fn a_full_disk_leaves_no_temporary_files_beside_the_outputs() {
+    // A file-size limit with SIGXFSZ ignored makes every write past 1 KiB
+    // fail as a full disk does (EFBIG instead of ENOSPC).
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("show.png");
+    std::fs::write(&out, b"old picture").unwrap();
+    let script = format!(
+        "trap '' XFSZ; ulimit -f 1; exec '{}' show --data '{}' --layouts '{}' \
+         --task-id trial_T20190906_190942_706186 --out '{}'",
+        env!("CARGO_BIN_EXE_alfred-prep"),
+        fixture_data().display(),
+        root().join("fixtures/layouts").display(),
+        out.display()
+    );
+    let o = std::process::Command::new("sh")
+        .args(["-c", &script])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains(".show.png.tmp-"), "{err}");
+    let names: Vec<String> = std::fs::read_dir(tmp.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, ["show.png"], "leftovers");
+    assert_eq!(std::fs::read(&out).unwrap(), b"old picture");
+}

@@ -276,6 +276,45 @@ fn a_run_killed_in_its_short_stages_resumes_to_the_same_bytes() {
 }
 
 #[test]
+fn shards_that_read_different_data_do_not_merge() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    common::copy_tree(&common::fixture_data(), &data);
+    let out = tmp.path().join("out");
+    let set_data = format!("data={}", data.display());
+    let go = |extra: &[&str]| {
+        let mut args = vec!["--set", &set_data];
+        args.extend_from_slice(extra);
+        run_fixture(&out, &args)
+    };
+    assert_eq!(go(&["--shard", "0/2"]).0, 0);
+    // An episode changes between the shard runs.
+    let ep = data.join(
+        "valid_unseen/pick_heat_then_place_in_recep-Egg-None-GarbageCan-10/\
+         trial_T20190908_113610_425142/traj_data.json",
+    );
+    let mut text = std::fs::read(&ep).unwrap();
+    text.extend_from_slice(b"\n");
+    std::fs::write(&ep, text).unwrap();
+    assert_eq!(go(&["--shard", "1/2"]).0, 0);
+    let (code, table, err) = go(&["--merge", "2"]);
+    assert_eq!(code, 1, "{table}\n{err}");
+    assert!(err.contains("did not read the same --data"), "{err}");
+    assert!(err.contains("shard 0/2: version 1\n"), "{err}");
+    assert!(
+        err.contains("shard 1/2: version 2 (the inputs as they are now)"),
+        "{err}"
+    );
+    assert!(!out.join("metrics.json").exists());
+    // The stale shard reruns by itself; then the merge goes through.
+    let (code, table, _) = go(&["--shard", "0/2"]);
+    assert_eq!(code, 0);
+    assert_eq!(statuses(&table)["panoramas"], "ran", "{table}");
+    let (code, table, err) = go(&["--merge", "2"]);
+    assert_eq!(code, 0, "{table}\n{err}");
+}
+
+#[test]
 fn shards_merge_into_the_unsharded_dataset() {
     let tmp = tempfile::tempdir().unwrap();
     let whole = tmp.path().join("whole");
@@ -412,11 +451,12 @@ fn bad_pipeline_files_and_flags_are_clear_errors() {
         "[vars]\ndata = \"d\"\nlayouts = \"l\"\nout = \"o\"\n[[stage]]\nrun = \"labels\"\nfrobnicate = 3\n",
     )
     .unwrap();
-    let (code, table, err) = run(&["run", "-q", p.to_str().unwrap()]);
+    let (code, _, err) = run(&["run", "-q", p.to_str().unwrap()]);
     assert_eq!(code, 1);
-    assert!(table.contains("failed"), "{table}");
     assert!(
-        err.contains("stage 'labels'") && err.contains("--frobnicate"),
+        err.contains("stage 'labels'")
+            && err.contains("--frobnicate")
+            && err.contains("nothing was run"),
         "{err}"
     );
 

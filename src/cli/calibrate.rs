@@ -50,6 +50,19 @@ pub struct CalibrateArgs {
 
 /// Runs `calibrate`.
 pub fn run(a: CalibrateArgs) -> anyhow::Result<u8> {
+    let inputs = [
+        ("--data", a.data.as_path()),
+        ("--layouts", a.layouts.as_path()),
+    ];
+    for (flag, out) in [
+        ("--out", Some(&a.out)),
+        ("--report-out", a.report_out.as_ref()),
+        ("--samples-out", a.samples_out.as_ref()),
+    ] {
+        if let Some(out) = out {
+            crate::io::outdir::refuse_onto_inputs(flag, out, &inputs)?;
+        }
+    }
     let cfg = CalibrateConfig {
         data: a.data,
         layouts: a.layouts,

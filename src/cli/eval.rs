@@ -72,6 +72,23 @@ impl EvalArgs {
                 a.rollouts.len()
             );
         }
+        for (i, n) in a.name.iter().enumerate() {
+            if a.name[..i].contains(n) {
+                anyhow::bail!(
+                    "--name {n} is given twice: every rollout set needs its own name \
+                     (rows of per_unit.parquet and metrics.json are keyed by it)"
+                );
+            }
+        }
+        let mut inputs = vec![
+            ("--data", a.data.as_path()),
+            ("--layouts", a.layouts.as_path()),
+        ];
+        inputs.extend(a.rollouts.iter().map(|p| ("--rollouts", p.as_path())));
+        if let Some(g) = &a.grid {
+            inputs.push(("--grid", g.as_path()));
+        }
+        crate::io::outdir::refuse_onto_inputs("--out", &a.out, &inputs)?;
         let rollouts = a
             .rollouts
             .iter()
@@ -173,6 +190,11 @@ impl RolloutsArgs {
             "teacher_forced" => Mode::TeacherForced,
             m => anyhow::bail!("unknown mode '{m}': use subgoal or teacher_forced"),
         };
+        let out = match a.shard {
+            Some(s) => s.path(&a.out),
+            None => a.out.clone(),
+        };
+        crate::io::outdir::refuse_onto_inputs("--out", &out, &[("--data", &a.data)])?;
         Ok(RolloutsConfig {
             data: a.data,
             splits: a.splits.as_deref().map(super::comma_list),

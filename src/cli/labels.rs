@@ -6,6 +6,7 @@ use anyhow::Context;
 use clap::Args;
 
 use crate::alfred::task::TaskFilter;
+use crate::io::outdir::refuse_onto_inputs;
 use crate::pipeline::labels::{run as run_stage, LabelsConfig};
 use crate::pipeline::shard::Shard;
 
@@ -62,6 +63,11 @@ pub fn parse_shard(s: &str) -> Result<Shard, String> {
 impl LabelsArgs {
     pub(crate) fn config(self) -> anyhow::Result<LabelsConfig> {
         let task = TaskFilter::parse(&self.task).map_err(anyhow::Error::msg)?;
+        let mut inputs = vec![("--data", self.data.as_path())];
+        if let Some(p) = &self.panoramas {
+            inputs.push(("--panoramas", p.as_path()));
+        }
+        refuse_onto_inputs("--out", &self.out, &inputs)?;
         Ok(LabelsConfig {
             data: self.data,
             out: self.out,

@@ -7,6 +7,7 @@ use clap::Args;
 
 use crate::alfred::task::TaskFilter;
 use crate::detect::oracle::OracleDetector;
+use crate::io::outdir::refuse_onto_inputs;
 use crate::pipeline::panoramas::{run as run_stage, PanoramasConfig, PanoramasSummary, Steps};
 use crate::pipeline::report::RunReport;
 use crate::render::proxy::ProxyRenderer;
@@ -69,6 +70,11 @@ pub struct PanoramasArgs {
 impl PanoramasArgs {
     pub(crate) fn config(self) -> anyhow::Result<PanoramasConfig> {
         let a = self;
+        refuse_onto_inputs(
+            "--out",
+            &a.out,
+            &[("--data", &a.data), ("--layouts", &a.layouts)],
+        )?;
         let sizes = match &a.sizes {
             Some(p) => serde_json::from_str(
                 &std::fs::read_to_string(p).with_context(|| p.display().to_string())?,

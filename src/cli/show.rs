@@ -30,8 +30,13 @@ pub struct ShowArgs {
 }
 
 impl ShowArgs {
-    pub(crate) fn config(self) -> ShowConfig {
-        ShowConfig {
+    pub(crate) fn config(self) -> anyhow::Result<ShowConfig> {
+        crate::io::outdir::refuse_onto_inputs(
+            "--out",
+            &self.out,
+            &[("--data", &self.data), ("--layouts", &self.layouts)],
+        )?;
+        Ok(ShowConfig {
             data: self.data,
             layouts: self.layouts,
             task_id: self.task_id,
@@ -39,13 +44,13 @@ impl ShowArgs {
             out: self.out,
             sizes: SizeTable::embedded(),
             tmp_dir: None,
-        }
+        })
     }
 }
 
 /// Runs `show`.
 pub fn run(a: ShowArgs) -> anyhow::Result<u8> {
-    let cfg = a.config();
+    let cfg = a.config()?;
     run_show(&cfg).context("show")?;
     eprintln!("show: wrote {}", cfg.out.display());
     Ok(0)

@@ -72,28 +72,52 @@ pub fn write_atomic_in(path: &Path, bytes: &[u8], tmp_dir: Option<&Path>) -> Res
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
+    // The temporary file is created new (a stale one of an earlier process
+    // with this PID is removed first, never followed if it is a link) and
+    // removed again whenever the write or the rename fails (a full disk),
+    // so nothing is left beside the outputs.
     let write = |tmp: &Path| -> Result<(), IoError> {
-        let mut f = std::fs::File::create(tmp).map_err(|e| IoError::file(tmp, e))?;
-        f.write_all(bytes).map_err(|e| IoError::file(tmp, e))?;
-        f.sync_all().map_err(|e| IoError::file(tmp, e))?;
+        let open = || {
+            std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(tmp)
+        };
+        let mut f = match open() {
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                std::fs::remove_file(tmp).map_err(|e| IoError::file(tmp, e))?;
+                open()
+            }
+            r => r,
+        }
+        .map_err(|e| IoError::file(tmp, e))?;
+        let done = f.write_all(bytes).and_then(|()| f.sync_all());
+        if let Err(e) = done {
+            drop(f);
+            let _ = std::fs::remove_file(tmp);
+            return Err(IoError::file(tmp, e));
+        }
         Ok(())
+    };
+    let put = |tmp: &Path| -> Result<(), std::io::Error> {
+        std::fs::rename(tmp, path).inspect_err(|_| {
+            let _ = std::fs::remove_file(tmp);
+        })
     };
     let tmp_name = format!(".{name}.tmp-{}", std::process::id());
     if let Some(t) = tmp_dir {
         std::fs::create_dir_all(t).map_err(|e| IoError::file(t, e))?;
         let tmp = t.join(&tmp_name);
         write(&tmp)?;
-        match std::fs::rename(&tmp, path) {
+        match put(&tmp) {
             Ok(()) => return Ok(()),
-            Err(e) if e.kind() == std::io::ErrorKind::CrossesDevices => {
-                let _ = std::fs::remove_file(&tmp);
-            }
+            Err(e) if e.kind() == std::io::ErrorKind::CrossesDevices => {}
             Err(e) => return Err(IoError::file(path, e)),
         }
     }
     let tmp = dir.join(&tmp_name);
     write(&tmp)?;
-    std::fs::rename(&tmp, path).map_err(|e| IoError::file(path, e))
+    put(&tmp).map_err(|e| IoError::file(path, e))
 }
 
 /// A file name made safe from any string: only `[A-Za-z0-9._-]`, never `..`.

@@ -134,6 +134,82 @@ pub fn refuse_link(path: &Path) -> Result<(), IoError> {
     }
 }
 
+/// `path` made absolute and with symbolic links resolved as far as it
+/// exists (the rest appended, `.` and `..` applied), so two spellings of
+/// one place compare equal.
+fn resolved(path: &Path) -> PathBuf {
+    let abs = if path.is_absolute() {
+        path.to_path_buf()
+    } else {
+        std::env::current_dir().unwrap_or_default().join(path)
+    };
+    let mut clean = PathBuf::new();
+    for c in abs.components() {
+        match c {
+            std::path::Component::CurDir => {}
+            std::path::Component::ParentDir => {
+                clean.pop();
+            }
+            other => clean.push(other),
+        }
+    }
+    let mut rest = Vec::new();
+    let mut head = clean.as_path();
+    loop {
+        if let Ok(c) = head.canonicalize() {
+            return rest.iter().rev().fold(c, |p, n| p.join(n));
+        }
+        match (head.parent(), head.file_name()) {
+            (Some(parent), Some(name)) => {
+                rest.push(name.to_os_string());
+                head = parent;
+            }
+            _ => return clean,
+        }
+    }
+}
+
+/// An error when the output `out` (given as `out_flag`) would land on one
+/// of the command's inputs: the same file as an input file, or anywhere
+/// inside an input folder. An input inside the output folder is fine (`labels
+/// --panoramas OUT/panoramas`). Inputs that do not exist are skipped (their
+/// own errors come when they are read).
+pub fn refuse_onto_inputs(
+    out_flag: &str,
+    out: &Path,
+    inputs: &[(&str, &Path)],
+) -> Result<(), IoError> {
+    let at = resolved(out);
+    for (flag, input) in inputs {
+        let Ok(meta) = std::fs::metadata(input) else {
+            continue;
+        };
+        let inp = resolved(input);
+        let hit = if meta.is_dir() {
+            at.starts_with(&inp)
+        } else {
+            at == inp
+        };
+        if hit {
+            let how = if meta.is_dir() && at != inp {
+                format!("is inside {flag} {}", input.display())
+            } else if meta.is_dir() {
+                format!("is the {flag} folder")
+            } else {
+                format!("is the {flag} input file")
+            };
+            return Err(IoError::Other {
+                path: out.to_path_buf(),
+                message: format!(
+                    "{out_flag} {how}; alfred-prep never writes onto its inputs: \
+                     choose another {out_flag} (nothing was changed)"
+                ),
+            });
+        }
+    }
+    Ok(())
+}
+
 /// `OUT/.state/owned/<table>`: written before a table folder is first put
 /// in place, so a later run knows the folder is its own.
 fn owned_marker(out: &Path, table: &str) -> PathBuf {

@@ -108,6 +108,23 @@ fn rejected_total(r: &crate::pipeline::report::RunReport) -> u64 {
     r.rejected.values().sum()
 }
 
+/// Checks a stage's flags as its run would (unknown flags, bad values,
+/// outputs onto inputs), so a pipeline with a mistake in its last stage
+/// fails before its first starts.
+fn check_flags(spec: &StageSpec) -> anyhow::Result<()> {
+    let argv = spec.argv();
+    match spec.kind {
+        Kind::Labels => drop(parse_args::<cli::labels::LabelsArgs>(spec.kind, &argv)?.config()?),
+        Kind::Panoramas => {
+            drop(parse_args::<cli::panoramas::PanoramasArgs>(spec.kind, &argv)?.config()?)
+        }
+        Kind::Rollouts => drop(parse_args::<cli::eval::RolloutsArgs>(spec.kind, &argv)?.config()?),
+        Kind::Eval => drop(parse_args::<cli::eval::EvalArgs>(spec.kind, &argv)?.config()?),
+        Kind::Show => drop(parse_args::<cli::show::ShowArgs>(spec.kind, &argv)?.config()?),
+    }
+    Ok(())
+}
+
 /// Runs one stage inside this process.
 fn execute(spec: &StageSpec, argv: &[String], tmp: &Path) -> anyhow::Result<Outcome> {
     use crate::pipeline as p;
@@ -173,7 +190,7 @@ fn execute(spec: &StageSpec, argv: &[String], tmp: &Path) -> anyhow::Result<Outc
             }
         }
         Kind::Show => {
-            let mut cfg = parse_args::<cli::show::ShowArgs>(spec.kind, argv)?.config();
+            let mut cfg = parse_args::<cli::show::ShowArgs>(spec.kind, argv)?.config()?;
             cfg.tmp_dir = Some(tmp.to_path_buf());
             p::show::run(&cfg)?;
             Outcome {
@@ -320,6 +337,16 @@ fn shard_records(pipeline: &Pipeline, spec: &StageSpec, n: usize) -> anyhow::Res
         }
         recs.push(rec);
     }
+    if problems.is_empty() {
+        let differ = differing_inputs(&recs, &current_inputs(spec));
+        if !differ.is_empty() {
+            bail!(
+                "cannot merge stage '{}' from {n} shards: {}",
+                spec.name,
+                differ.join("\n  "),
+            );
+        }
+    }
     if !problems.is_empty() {
         bail!(
             "cannot merge stage '{}' from {n} shards:\n  {}\n  run `alfred-prep run {} --shard I/{n}` for each missing I, then merge again",
@@ -329,6 +356,103 @@ fn shard_records(pipeline: &Pipeline, spec: &StageSpec, n: usize) -> anyhow::Res
         );
     }
     Ok(recs)
+}
+
+/// The digests of a stage's input flags as they are now, keyed by flag.
+fn current_inputs(spec: &StageSpec) -> Vec<(String, String)> {
+    let mut v = Vec::new();
+    for key in spec.kind.input_keys() {
+        for p in spec.values(key) {
+            if let Ok(d) = input_digest(Path::new(p)) {
+                v.push((key.to_string(), d));
+            }
+        }
+    }
+    v
+}
+
+/// The external inputs a shard record read (its input flags' digests, not
+/// their paths, which may differ between machines; inputs made by an
+/// earlier stage of the shard are covered by that stage's own record).
+fn external_inputs(rec: &Record) -> Vec<(String, String)> {
+    let mut v: Vec<(String, String)> = rec
+        .inputs_json
+        .get("inputs")
+        .and_then(Value::as_object)
+        .map(|m| {
+            m.iter()
+                .filter_map(|(k, d)| {
+                    let d = d.as_str()?;
+                    let key = k.split_once(' ').map_or(k.as_str(), |(key, _)| key);
+                    (!d.starts_with("stage:")).then(|| (key.to_string(), d.to_string()))
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+/// When the shards did not all read the same inputs (a file of `--data`
+/// added, removed or changed between shard runs, or shards run on copies
+/// that differ), the lines that say so: one per group of shards that read
+/// the same inputs, and which group the inputs are now (`now`: the
+/// digests of the stage's input flags as they are at the merge).
+fn differing_inputs(recs: &[Record], now: &[(String, String)]) -> Vec<String> {
+    let mut groups: Vec<(Vec<(String, String)>, Vec<String>)> = Vec::new();
+    for r in recs {
+        let inputs = external_inputs(r);
+        let shard = r
+            .inputs_json
+            .get("shard")
+            .and_then(Value::as_str)
+            .unwrap_or("?")
+            .to_string();
+        match groups.iter_mut().find(|(i, _)| *i == inputs) {
+            Some((_, shards)) => shards.push(shard),
+            None => groups.push((inputs, vec![shard])),
+        }
+    }
+    if groups.len() < 2 {
+        return Vec::new();
+    }
+    let mut keys: Vec<&str> = groups
+        .iter()
+        .flat_map(|(i, _)| i.iter())
+        .filter(|x| !groups.iter().all(|(i, _)| i.contains(x)))
+        .map(|(k, _)| k.as_str())
+        .collect();
+    keys.sort();
+    keys.dedup();
+    let mut lines = vec![format!(
+        "the shards did not read the same --{} (files added, removed or changed between \
+         shard runs, or copies whose sizes or modification times differ); merging would \
+         double some episodes and lose others:",
+        keys.join(", --")
+    )];
+    for (g, (inputs, shards)) in groups.iter().enumerate() {
+        let current = inputs
+            .iter()
+            .filter(|(k, _)| keys.contains(&k.as_str()))
+            .all(|x| now.contains(x));
+        lines.push(format!(
+            "shard{} {}: version {}{}",
+            if shards.len() > 1 { "s" } else { "" },
+            shards.join(", "),
+            g + 1,
+            if current {
+                " (the inputs as they are now)"
+            } else {
+                ""
+            },
+        ));
+    }
+    lines.push(
+        "rerun the shards that read an old version (a shard whose inputs changed reruns by \
+         itself), then merge again"
+            .into(),
+    );
+    lines
 }
 
 /// A command line without the values of input flags.
@@ -543,6 +667,15 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunSummary> {
     let pipeline = Pipeline::load(&opts.file, &opts.sets).map_err(|e| anyhow!(e))?;
     if let Mode::Merge(0) = opts.mode {
         bail!("--merge needs the number of shards, at least 1");
+    }
+    for spec in &pipeline.stages {
+        check_flags(spec).with_context(|| {
+            format!(
+                "stage '{}' of {} (nothing was run)",
+                spec.name,
+                pipeline.file.display()
+            )
+        })?;
     }
     let _lock = lock_output(
         &pipeline.out,
