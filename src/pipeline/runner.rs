@@ -359,7 +359,7 @@ fn shard_records(pipeline: &Pipeline, spec: &StageSpec, n: usize) -> anyhow::Res
 }
 
 /// The digests of a stage's input flags as they are now, keyed by flag.
-fn current_inputs(spec: &StageSpec) -> Vec<(String, String)> {
+fn current_inputs(spec: &StageSpec) -> Inputs {
     let mut v = Vec::new();
     for key in spec.kind.input_keys() {
         for p in spec.values(key) {
@@ -371,11 +371,14 @@ fn current_inputs(spec: &StageSpec) -> Vec<(String, String)> {
     v
 }
 
+/// Input flags with the digests of what they named.
+type Inputs = Vec<(String, String)>;
+
 /// The external inputs a shard record read (its input flags' digests, not
 /// their paths, which may differ between machines; inputs made by an
 /// earlier stage of the shard are covered by that stage's own record).
-fn external_inputs(rec: &Record) -> Vec<(String, String)> {
-    let mut v: Vec<(String, String)> = rec
+fn external_inputs(rec: &Record) -> Inputs {
+    let mut v: Inputs = rec
         .inputs_json
         .get("inputs")
         .and_then(Value::as_object)
@@ -398,8 +401,8 @@ fn external_inputs(rec: &Record) -> Vec<(String, String)> {
 /// that differ), the lines that say so: one per group of shards that read
 /// the same inputs, and which group the inputs are now (`now`: the
 /// digests of the stage's input flags as they are at the merge).
-fn differing_inputs(recs: &[Record], now: &[(String, String)]) -> Vec<String> {
-    let mut groups: Vec<(Vec<(String, String)>, Vec<String>)> = Vec::new();
+fn differing_inputs(recs: &[Record], now: &Inputs) -> Vec<String> {
+    let mut groups: Vec<(Inputs, Vec<String>)> = Vec::new();
     for r in recs {
         let inputs = external_inputs(r);
         let shard = r
