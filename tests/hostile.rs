@@ -126,6 +126,9 @@ fn validity_gaps_of_spec_1() {
         assert_eq!(reason_of(out.path(), trial), *reason, "{trial}");
     }
     assert_eq!(reason_of(out.path(), "trial_back"), "high_idx_out_of_range");
+    // The object-pose coordinate is a bad coordinate for labels too
+    // (SPEC 1's coordinate rule holds for every stage).
+    assert_eq!(reason_of(out.path(), "trial_f32"), "bad_coordinate");
     // panoramas reads the object poses: a bad coordinate, no panic.
     let (code, _, err) = run(&[
         "panoramas",
@@ -443,4 +446,50 @@ fn a_full_disk_leaves_no_temporary_files_beside_the_outputs() {
         .collect();
     assert_eq!(names, ["show.png"], "leftovers");
     assert_eq!(std::fs::read(&out).unwrap(), b"old picture");
+}
+
+#[test]
+fn mcap_names_never_collide() {
+    let data = data_copy();
+    let d = data.path();
+    let episode = |id: &str| {
+        edited(
+            "\"task_id\": \"trial_T20190906_190942_706186\"",
+            &format!("\"task_id\": \"{id}\""),
+        )
+    };
+    add_trial(d, "trial a", |p| std::fs::write(p, episode("t1")).unwrap());
+    add_trial(d, "trial_A", |p| std::fs::write(p, episode("t2")).unwrap());
+    // The fixture's trial name again, under another task folder.
+    let again = d.join("valid_seen/pick_and_place_simple-Other-None-Sofa-2/trial_T20190906_190942_706186");
+    std::fs::create_dir_all(&again).unwrap();
+    std::fs::write(again.join("traj_data.json"), episode("t3")).unwrap();
+    let out = tempfile::tempdir().unwrap();
+    let (code, _, err) = run(&[
+        "panoramas", "-q", "--data", d.to_str().unwrap(), "--layouts",
+        root().join("fixtures/layouts").to_str().unwrap(), "--out",
+        out.path().to_str().unwrap(), "--frames", "mcap",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let mut names: Vec<String> = std::fs::read_dir(out.path().join("frames/valid_seen"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    // Five valid_seen episodes, five files: the two fixture ones keep
+    // their plain names only where no other trial shares them.
+    assert_eq!(names.len(), 5, "{names:?}");
+    assert!(names.contains(&"trial_T20190909_002950_338362.mcap".to_string()), "{names:?}");
+    for stem in ["trial_a.", "trial_A.", "trial_T20190906_190942_706186."] {
+        let n = names.iter().filter(|n| n.starts_with(stem) && n.len() == stem.len() + 13).count();
+        assert!(n >= 1, "{stem} {names:?}");
+    }
+    let m = alfred_prep::io::manifest::read(out.path()).unwrap();
+    let listed = m["stages"]["panoramas"]["outputs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|o| o["path"].as_str().unwrap().starts_with("frames/valid_seen/"))
+        .count();
+    assert_eq!(listed, 5);
 }

@@ -176,9 +176,11 @@ fn read_traj(text: &str, full: bool) -> json::Result<RawTraj> {
             "scene" => r.object("scene", |r, k| {
                 match k {
                     "floor_plan" => t.floor_plan = Some(r.string("scene.floor_plan")?),
-                    "object_poses" if full => {
+                    "object_poses" => {
                         // Only the panoramas need it: a bad value is kept as
-                        // an error for them, not a rejection of the episode.
+                        // an error for them, not a rejection of the episode
+                        // (its coordinates are checked for every stage, and
+                        // the lite parse drops it after).
                         t.object_poses = Some(match object_poses(r) {
                             Ok(v) => Ok(v),
                             Err(e @ JsonError::Syntax { .. }) => return Err(e),
@@ -861,7 +863,7 @@ fn parse_with(bytes: &[u8], full: bool) -> Result<Parsed, Rejection> {
         low,
         annotations: anns,
         pddl: raw.pddl,
-        object_poses: raw.object_poses,
+        object_poses: if full { raw.object_poses } else { None },
         interactions,
     })))
 }

@@ -76,10 +76,10 @@ impl PanoramasArgs {
             &[("--data", &a.data), ("--layouts", &a.layouts)],
         )?;
         let sizes = match &a.sizes {
-            Some(p) => serde_json::from_str(
+            Some(p) => SizeTable::from_json(
                 &std::fs::read_to_string(p).with_context(|| p.display().to_string())?,
             )
-            .with_context(|| format!("{}: not a size table", p.display()))?,
+            .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
             None => SizeTable::embedded(),
         };
         Ok(PanoramasConfig {

@@ -2,7 +2,7 @@
 //! agent looks around in eight views 45 degrees apart; each view is
 //! rendered, detected and written as a row of `OUT/panoramas/`.
 
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
@@ -193,17 +193,50 @@ enum Work {
     Io(IoError),
 }
 
-/// `frames/<split>/<trial>.mcap`, the MCAP of an episode relative to `OUT`.
-pub fn frames_rel(r: &EpisodeRef) -> String {
-    format!(
-        "frames/{}/{}.mcap",
-        crate::io::sanitize_file_name(&r.split),
-        crate::io::sanitize_file_name(&r.trial)
-    )
+/// The MCAP file of every episode of the data tree, relative to `OUT`:
+/// `frames/<split>/<trial>.mcap`, and where two trial folders of a split
+/// would share that name (one trial name under two task folders, or names
+/// that are the same once made file-safe or compared without case, such as
+/// `trial a` and `trial_A`) `frames/<split>/<trial>.<8 hex>.mcap` for each of
+/// them, the hex from the episode's path under the data root. Made from the
+/// whole list, so every shard names every episode alike.
+pub fn frames_names(all: &[EpisodeRef]) -> HashMap<&std::path::Path, String> {
+    let base = |r: &EpisodeRef| {
+        (
+            crate::io::sanitize_file_name(&r.split),
+            crate::io::sanitize_file_name(&r.trial),
+        )
+    };
+    let mut count: HashMap<(String, String), usize> = HashMap::new();
+    for r in all {
+        let (split, trial) = base(r);
+        *count.entry((split, trial.to_lowercase())).or_default() += 1;
+    }
+    all.iter()
+        .map(|r| {
+            let (split, trial) = base(r);
+            let name = if count[&(split.clone(), trial.to_lowercase())] > 1 {
+                let task = r
+                    .path
+                    .parent()
+                    .and_then(|t| t.parent())
+                    .and_then(|t| t.file_name())
+                    .map(|t| t.to_string_lossy().into_owned())
+                    .unwrap_or_default();
+                let key = format!("{}/{task}/{}", r.split, r.trial);
+                let hex = crate::io::parquet::sha256_hex(key.as_bytes());
+                format!("frames/{split}/{trial}.{}.mcap", &hex[..8])
+            } else {
+                format!("frames/{split}/{trial}.mcap")
+            };
+            (r.path.as_path(), name)
+        })
+        .collect()
 }
 
 fn work(
     r: &EpisodeRef,
+    rel: &str,
     cfg: &PanoramasConfig,
     plans: &FloorPlans,
     staging_root: Option<&std::path::Path>,
@@ -243,9 +276,8 @@ fn work(
             )
         }
     };
-    let rel = frames_rel(r);
     let mut mcap = match staging_root {
-        Some(root) => match crate::io::mcap::EpisodeMcap::create(&root.join(&rel)) {
+        Some(root) => match crate::io::mcap::EpisodeMcap::create(&root.join(rel)) {
             Ok(m) => Some(m),
             Err(e) => return Work::Io(e),
         },
@@ -264,7 +296,7 @@ fn work(
         match std::fs::read(&path) {
             Ok(bytes) => {
                 frames = Some(OutputFile {
-                    path: rel,
+                    path: rel.to_string(),
                     rows: rows.len() as u64,
                     sha256: crate::io::parquet::sha256_hex(&bytes),
                 })
@@ -299,6 +331,7 @@ pub fn run(cfg: &PanoramasConfig) -> Result<PanoramasSummary, StageError> {
     let start = Instant::now();
     let all = list_episodes(&cfg.data, cfg.splits.as_deref())?;
     let (refs, mut first) = shard::select(&all, cfg.shard, cfg.jobs, &shard::keeps_task(&cfg.task));
+    let names = frames_names(&all);
     std::fs::create_dir_all(&cfg.out).map_err(|e| IoError::file(&cfg.out, e))?;
     let staging = Staging::new(&cfg.out, &shard::stage_dir("panoramas", cfg.shard))?;
     let mut writer = ShardedWriter::new(
@@ -321,7 +354,7 @@ pub fn run(cfg: &PanoramasConfig) -> Result<PanoramasSummary, StageError> {
     ordered_map(
         refs,
         cfg.jobs,
-        |r| work(r, cfg, &plans, frames_root),
+        |r| work(r, &names[r.path.as_path()], cfg, &plans, frames_root),
         |w| -> Result<(), StageError> {
             let r = &refs[index];
             index += 1;
@@ -365,7 +398,7 @@ pub fn run(cfg: &PanoramasConfig) -> Result<PanoramasSummary, StageError> {
             // episode is now rejected); the other shards' stay.
             let mine: HashSet<String> = refs
                 .iter()
-                .map(|r| frames_rel(r)["frames/".len()..].to_string())
+                .map(|r| names[r.path.as_path()]["frames/".len()..].to_string())
                 .collect();
             staging.commit_merge(tables, &|table, f| {
                 if table == "frames" {

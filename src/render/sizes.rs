@@ -57,6 +57,65 @@ impl SizeTable {
         }
     }
 
+    /// Reads a size table (`panoramas --sizes`) and checks every number in
+    /// it: sizes are metres in (0, 100], offsets, heights, distances and
+    /// margins metres within ±100, slice counts 1 to 64 — so a table cannot
+    /// make boxes of no or astronomic size, or millions of slices.
+    pub fn from_json(text: &str) -> Result<SizeTable, String> {
+        let t: SizeTable = serde_json::from_str(text).map_err(|e| format!("not a size table: {e}"))?;
+        t.check()?;
+        Ok(t)
+    }
+
+    /// The first number of the table out of range, named.
+    pub fn check(&self) -> Result<(), String> {
+        let size = |what: &str, s: &[f64; 3]| -> Result<(), String> {
+            match s.iter().find(|x| !(x.is_finite() && **x > 0.0 && **x <= 100.0)) {
+                Some(x) => Err(format!("{what}: size {x:?} is not in (0, 100] metres")),
+                None => Ok(()),
+            }
+        };
+        let metres = |what: &str, x: f64| -> Result<(), String> {
+            if x.is_finite() && x.abs() <= 100.0 {
+                Ok(())
+            } else {
+                Err(format!("{what}: {x:?} is not within ±100 metres"))
+            }
+        };
+        size("default", &self.default)?;
+        for (c, s) in &self.classes {
+            size(&format!("classes.{c}"), s)?;
+        }
+        for (c, x) in &self.offsets {
+            metres(&format!("offsets.{c}"), *x)?;
+        }
+        let rules = self
+            .placements
+            .iter()
+            .map(|(c, r)| (format!("placements.{c}"), r))
+            .chain(std::iter::once(("default_placement".to_string(), &self.default_placement)));
+        for (what, r) in rules {
+            metres(&format!("{what}.dy"), r.dy)?;
+            if let Some(m) = r.margin {
+                metres(&format!("{what}.margin"), m)?;
+            }
+            if let crate::scene::state::Spot::Ahead(f) = r.spot {
+                metres(&format!("{what}.spot.ahead"), f)?;
+            }
+        }
+        for (c, r) in &self.slices {
+            if !(1..=64).contains(&r.count) {
+                return Err(format!("slices.{c}.count: {} is not 1 to 64", r.count));
+            }
+            for (i, o) in r.offsets.iter().map(|(i, o)| (i.to_string(), o)).chain([("default".to_string(), &r.default)]) {
+                for x in o {
+                    metres(&format!("slices.{c}.offsets.{i}"), *x)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// The size of a class.
     pub fn size(&self, class: &str) -> [f64; 3] {
         self.classes.get(class).copied().unwrap_or(self.default)
@@ -89,5 +148,40 @@ pub fn median(v: &mut [f64]) -> f64 {
         v[n / 2]
     } else {
         (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_committed_table_passes_its_checks() {
+        SizeTable::embedded().check().unwrap();
+    }
+
+    #[test]
+    fn sizes_and_rules_out_of_range_are_refused() {
+        let good = serde_json::to_value(SizeTable::embedded()).unwrap();
+        let class = good["classes"].as_object().unwrap().keys().next().unwrap().clone();
+        let slice = good["slices"].as_object().unwrap().keys().next().unwrap().clone();
+        let cases: Vec<(Vec<&str>, serde_json::Value, &str)> = vec![
+            (vec!["default"], serde_json::json!([0.3, -0.1, 0.3]), "default: size -0.1"),
+            (vec!["classes", &class], serde_json::json!([0.0, 0.1, 0.1]), "size 0.0 is not"),
+            (vec!["classes", &class], serde_json::json!([1e300, 0.1, 0.1]), "size 1e300"),
+            (vec!["default_placement", "dy"], serde_json::json!(1e300), "default_placement.dy"),
+            (vec!["slices", &slice, "count"], serde_json::json!(4_000_000_000u32), "count: 4000000000"),
+        ];
+        for (path, value, want) in cases {
+            let mut t = good.clone();
+            let mut at = &mut t;
+            for k in &path[..path.len() - 1] {
+                at = &mut at[*k];
+            }
+            at[path[path.len() - 1]] = value;
+            let err = SizeTable::from_json(&t.to_string()).unwrap_err();
+            assert!(err.contains(want), "{path:?}: {err}");
+        }
+        assert!(SizeTable::from_json(&good.to_string()).is_ok());
     }
 }
