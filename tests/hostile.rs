@@ -461,14 +461,22 @@ fn mcap_names_never_collide() {
     add_trial(d, "trial a", |p| std::fs::write(p, episode("t1")).unwrap());
     add_trial(d, "trial_A", |p| std::fs::write(p, episode("t2")).unwrap());
     // The fixture's trial name again, under another task folder.
-    let again = d.join("valid_seen/pick_and_place_simple-Other-None-Sofa-2/trial_T20190906_190942_706186");
+    let again =
+        d.join("valid_seen/pick_and_place_simple-Other-None-Sofa-2/trial_T20190906_190942_706186");
     std::fs::create_dir_all(&again).unwrap();
     std::fs::write(again.join("traj_data.json"), episode("t3")).unwrap();
     let out = tempfile::tempdir().unwrap();
     let (code, _, err) = run(&[
-        "panoramas", "-q", "--data", d.to_str().unwrap(), "--layouts",
-        root().join("fixtures/layouts").to_str().unwrap(), "--out",
-        out.path().to_str().unwrap(), "--frames", "mcap",
+        "panoramas",
+        "-q",
+        "--data",
+        d.to_str().unwrap(),
+        "--layouts",
+        root().join("fixtures/layouts").to_str().unwrap(),
+        "--out",
+        out.path().to_str().unwrap(),
+        "--frames",
+        "mcap",
     ]);
     assert_eq!(code, 0, "{err}");
     let mut names: Vec<String> = std::fs::read_dir(out.path().join("frames/valid_seen"))
@@ -479,9 +487,15 @@ fn mcap_names_never_collide() {
     // Five valid_seen episodes, five files: the two fixture ones keep
     // their plain names only where no other trial shares them.
     assert_eq!(names.len(), 5, "{names:?}");
-    assert!(names.contains(&"trial_T20190909_002950_338362.mcap".to_string()), "{names:?}");
+    assert!(
+        names.contains(&"trial_T20190909_002950_338362.mcap".to_string()),
+        "{names:?}"
+    );
     for stem in ["trial_a.", "trial_A.", "trial_T20190906_190942_706186."] {
-        let n = names.iter().filter(|n| n.starts_with(stem) && n.len() == stem.len() + 13).count();
+        let n = names
+            .iter()
+            .filter(|n| n.starts_with(stem) && n.len() == stem.len() + 13)
+            .count();
         assert!(n >= 1, "{stem} {names:?}");
     }
     let m = alfred_prep::io::manifest::read(out.path()).unwrap();
@@ -489,7 +503,12 @@ fn mcap_names_never_collide() {
         .as_array()
         .unwrap()
         .iter()
-        .filter(|o| o["path"].as_str().unwrap().starts_with("frames/valid_seen/"))
+        .filter(|o| {
+            o["path"]
+                .as_str()
+                .unwrap()
+                .starts_with("frames/valid_seen/")
+        })
         .count();
     assert_eq!(listed, 5);
 }

@@ -123,12 +123,14 @@ impl EvalArgs {
 /// The line printed after an `eval` run.
 pub fn eval_summary_text(s: &EvalSummary, cfg: &EvalConfig) -> String {
     format!(
-        "eval: {} lines read, {} units, {} scored ({} left out: {}) in {:.2} s ({:.3} s scoring); metrics in {}/metrics.md",
+        "eval: {} lines read, {} units, {} scored ({} left out: {}; {} lines rejected: {}) in {:.2} s ({:.3} s scoring); metrics in {}/metrics.md",
         s.report.read,
         s.units,
         s.report.written,
-        s.report.errors.len() as u64 + s.report.skipped.values().sum::<u64>(),
+        s.report.skipped.values().sum::<u64>(),
         crate::pipeline::report::RunReport::counts_text(&s.report.skipped),
+        s.report.errors.len(),
+        crate::pipeline::report::RunReport::counts_text(&s.report.rejected),
         s.seconds,
         s.scoring_seconds,
         cfg.out.display()

@@ -292,7 +292,7 @@ fn work(
         if let Err(e) = m.finish() {
             return Work::Io(e);
         }
-        let path = root.join(&rel);
+        let path = root.join(rel);
         match std::fs::read(&path) {
             Ok(bytes) => {
                 frames = Some(OutputFile {

@@ -62,7 +62,8 @@ impl SizeTable {
     /// margins metres within ±100, slice counts 1 to 64 — so a table cannot
     /// make boxes of no or astronomic size, or millions of slices.
     pub fn from_json(text: &str) -> Result<SizeTable, String> {
-        let t: SizeTable = serde_json::from_str(text).map_err(|e| format!("not a size table: {e}"))?;
+        let t: SizeTable =
+            serde_json::from_str(text).map_err(|e| format!("not a size table: {e}"))?;
         t.check()?;
         Ok(t)
     }
@@ -70,7 +71,10 @@ impl SizeTable {
     /// The first number of the table out of range, named.
     pub fn check(&self) -> Result<(), String> {
         let size = |what: &str, s: &[f64; 3]| -> Result<(), String> {
-            match s.iter().find(|x| !(x.is_finite() && **x > 0.0 && **x <= 100.0)) {
+            match s
+                .iter()
+                .find(|x| !(x.is_finite() && **x > 0.0 && **x <= 100.0))
+            {
                 Some(x) => Err(format!("{what}: size {x:?} is not in (0, 100] metres")),
                 None => Ok(()),
             }
@@ -93,7 +97,10 @@ impl SizeTable {
             .placements
             .iter()
             .map(|(c, r)| (format!("placements.{c}"), r))
-            .chain(std::iter::once(("default_placement".to_string(), &self.default_placement)));
+            .chain(std::iter::once((
+                "default_placement".to_string(),
+                &self.default_placement,
+            )));
         for (what, r) in rules {
             metres(&format!("{what}.dy"), r.dy)?;
             if let Some(m) = r.margin {
@@ -107,7 +114,12 @@ impl SizeTable {
             if !(1..=64).contains(&r.count) {
                 return Err(format!("slices.{c}.count: {} is not 1 to 64", r.count));
             }
-            for (i, o) in r.offsets.iter().map(|(i, o)| (i.to_string(), o)).chain([("default".to_string(), &r.default)]) {
+            for (i, o) in r
+                .offsets
+                .iter()
+                .map(|(i, o)| (i.to_string(), o))
+                .chain([("default".to_string(), &r.default)])
+            {
                 for x in o {
                     metres(&format!("slices.{c}.offsets.{i}"), *x)?;
                 }
@@ -163,14 +175,46 @@ mod tests {
     #[test]
     fn sizes_and_rules_out_of_range_are_refused() {
         let good = serde_json::to_value(SizeTable::embedded()).unwrap();
-        let class = good["classes"].as_object().unwrap().keys().next().unwrap().clone();
-        let slice = good["slices"].as_object().unwrap().keys().next().unwrap().clone();
+        let class = good["classes"]
+            .as_object()
+            .unwrap()
+            .keys()
+            .next()
+            .unwrap()
+            .clone();
+        let slice = good["slices"]
+            .as_object()
+            .unwrap()
+            .keys()
+            .next()
+            .unwrap()
+            .clone();
         let cases: Vec<(Vec<&str>, serde_json::Value, &str)> = vec![
-            (vec!["default"], serde_json::json!([0.3, -0.1, 0.3]), "default: size -0.1"),
-            (vec!["classes", &class], serde_json::json!([0.0, 0.1, 0.1]), "size 0.0 is not"),
-            (vec!["classes", &class], serde_json::json!([1e300, 0.1, 0.1]), "size 1e300"),
-            (vec!["default_placement", "dy"], serde_json::json!(1e300), "default_placement.dy"),
-            (vec!["slices", &slice, "count"], serde_json::json!(4_000_000_000u32), "count: 4000000000"),
+            (
+                vec!["default"],
+                serde_json::json!([0.3, -0.1, 0.3]),
+                "default: size -0.1",
+            ),
+            (
+                vec!["classes", &class],
+                serde_json::json!([0.0, 0.1, 0.1]),
+                "size 0.0 is not",
+            ),
+            (
+                vec!["classes", &class],
+                serde_json::json!([1e300, 0.1, 0.1]),
+                "size 1e300",
+            ),
+            (
+                vec!["default_placement", "dy"],
+                serde_json::json!(1e300),
+                "default_placement.dy",
+            ),
+            (
+                vec!["slices", &slice, "count"],
+                serde_json::json!(4_000_000_000u32),
+                "count: 4000000000",
+            ),
         ];
         for (path, value, want) in cases {
             let mut t = good.clone();
