@@ -11,7 +11,7 @@ use serde_json::{json, Value};
 use crate::io::parquet::SCHEMA_VERSION_KEY;
 
 /// Version of the table layouts; bumped when a column changes.
-pub const SCHEMA_VERSION: &str = "2";
+pub const SCHEMA_VERSION: &str = "3";
 
 fn with_version(fields: Vec<Field>) -> SchemaRef {
     Arc::new(Schema::new(fields).with_metadata(HashMap::from([(
@@ -75,11 +75,51 @@ pub fn token_item() -> Arc<Field> {
     Arc::new(Field::new("item", DataType::Struct(token_fields()), false))
 }
 
-/// `steps` with the `tokens` column (`labels --panoramas`).
+/// The tensor-friendly token columns (schema version 3): per row a list of
+/// `[N, 5]` vectors, `N` class ids and `N` view indices, in the order of
+/// `tokens`.
+pub fn token_tensor_fields() -> Vec<Field> {
+    let vec5 = DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), 5);
+    let list = |name: &str, item: DataType| {
+        Field::new(
+            name,
+            DataType::List(Arc::new(Field::new("item", item, false))),
+            false,
+        )
+    };
+    vec![
+        list("token_vec", vec5),
+        list("token_class_id", DataType::Int16),
+        list("token_view", DataType::Int8),
+    ]
+}
+
+/// `steps` with the `tokens` column and its tensor-friendly twins
+/// (`labels --panoramas`).
 pub fn steps_with_tokens() -> SchemaRef {
     let base = steps();
     let mut fields: Vec<Field> = base.fields().iter().map(|f| f.as_ref().clone()).collect();
     fields.push(Field::new("tokens", DataType::List(token_item()), false));
+    fields.extend(token_tensor_fields());
+    with_version(fields)
+}
+
+/// `examples` (`labels --panoramas`): one row per (navigation step,
+/// annotation with subgoal rows) — everything a trainer reads, in one table.
+pub fn examples() -> SchemaRef {
+    let mut fields = vec![
+        utf8("split"),
+        utf8("task_id"),
+        int32("repeat_idx"),
+        int32("t"),
+        int32("high_idx"),
+        utf8("instruction"),
+        Field::new("next_instruction", DataType::Utf8, true),
+        Field::new("goal_sin", DataType::Float64, false),
+        Field::new("goal_cos", DataType::Float64, false),
+        Field::new("goal_dist", DataType::Float64, true),
+    ];
+    fields.extend(token_tensor_fields());
     with_version(fields)
 }
 
@@ -181,6 +221,7 @@ pub fn all_tables() -> Vec<(&'static str, SchemaRef)> {
     vec![
         ("steps", steps()),
         ("steps_with_tokens", steps_with_tokens()),
+        ("examples", examples()),
         ("subgoals", subgoals()),
         ("episodes", episodes()),
         ("panoramas", panoramas()),

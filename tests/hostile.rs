@@ -512,3 +512,58 @@ fn mcap_names_never_collide() {
         .count();
     assert_eq!(listed, 5);
 }
+
+#[test]
+fn an_episode_whose_annotations_all_fail_is_not_ok() {
+    let data = data_copy();
+    let text = std::fs::read_to_string(fixture_data().join(EPISODE)).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    for a in v["turk_annotations"]["anns"].as_array_mut().unwrap() {
+        a["high_descs"].as_array_mut().unwrap().pop();
+    }
+    v["task_id"] = serde_json::json!("trial_noann");
+    add_trial(data.path(), "trial_noann", |p| {
+        std::fs::write(p, v.to_string()).unwrap()
+    });
+    let out = tempfile::tempdir().unwrap();
+    let (code, err) = labels(data.path(), out.path(), &[]);
+    assert_eq!(code, 0, "{err}");
+    let eps = concat(&read_table(&out.path().join("episodes")));
+    use arrow::array::AsArray;
+    let ids = eps.column_by_name("task_id").unwrap().as_string::<i32>();
+    let status = eps.column_by_name("status").unwrap().as_string::<i32>();
+    let i = (0..eps.num_rows())
+        .find(|&i| ids.value(i) == "trial_noann")
+        .unwrap();
+    assert_eq!(status.value(i), "high_descs_mismatch");
+    assert_eq!(
+        (0..eps.num_rows())
+            .filter(|&i| status.value(i) == "ok")
+            .count(),
+        3
+    );
+}
+
+#[test]
+fn a_readme_of_the_users_is_never_replaced_by_the_dataset_card() {
+    let out = tempfile::tempdir().unwrap();
+    std::fs::write(out.path().join("README.md"), b"my notes").unwrap();
+    let (code, err) = labels(&fixture_data(), out.path(), &[]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("the dataset card (README.md, info.json) was not written"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read(out.path().join("README.md")).unwrap(),
+        b"my notes"
+    );
+    assert!(!out.path().join("info.json").exists());
+    // Its own card it rewrites.
+    let out = tempfile::tempdir().unwrap();
+    assert_eq!(labels(&fixture_data(), out.path(), &[]).0, 0);
+    let card = std::fs::read(out.path().join("README.md")).unwrap();
+    assert!(card.starts_with(b"---\nconfigs:\n- config_name: steps\n  default: true\n"));
+    assert_eq!(labels(&fixture_data(), out.path(), &[]).0, 0);
+    assert_eq!(std::fs::read(out.path().join("README.md")).unwrap(), card);
+}

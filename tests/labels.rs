@@ -189,7 +189,7 @@ fn schema_metadata_and_types() {
             .metadata()
             .get("schema_version")
             .map(String::as_str),
-        Some("2")
+        Some(alfred_prep::schema::SCHEMA_VERSION)
     );
     assert_eq!(b.schema().as_ref(), alfred_prep::schema::steps().as_ref());
     let rg = b.metadata().row_group(0);

@@ -184,6 +184,133 @@ fn labels_gain_spatial_tokens_from_panoramas() {
     assert_eq!(view_row, pano.num_rows());
 }
 
+#[test]
+fn examples_join_steps_subgoals_and_tokens_in_one_table() {
+    use arrow::datatypes::{Float32Type, Float64Type, Int16Type};
+    use std::collections::HashMap;
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path();
+    assert_eq!(panoramas(out, &[]).0, 0);
+    let pano_dir = out.join("panoramas");
+    let (code, _, err) = run(&[
+        "labels",
+        "-q",
+        "--out",
+        out.to_str().unwrap(),
+        "--panoramas",
+        pano_dir.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let steps = concat(&read_table(&out.join("steps")));
+    let subgoals = concat(&read_table(&out.join("subgoals")));
+    let ex = concat(&read_table(&out.join("examples")));
+    assert_eq!(
+        ex.schema().fields(),
+        alfred_prep::schema::examples().fields()
+    );
+    let s = |b: &arrow::array::RecordBatch, c: &str, i: usize| {
+        b.column_by_name(c)
+            .unwrap()
+            .as_string::<i32>()
+            .value(i)
+            .to_string()
+    };
+    let i32c = |b: &arrow::array::RecordBatch, c: &str, i: usize| {
+        b.column_by_name(c)
+            .unwrap()
+            .as_primitive::<Int32Type>()
+            .value(i)
+    };
+    let f64c = |b: &arrow::array::RecordBatch, c: &str, i: usize| {
+        b.column_by_name(c)
+            .unwrap()
+            .as_primitive::<Float64Type>()
+            .value(i)
+    };
+    // Instructions by (task, annotation, subgoal); steps by (task, t).
+    let mut ins = HashMap::new();
+    let mut anns: HashMap<String, std::collections::BTreeSet<i32>> = HashMap::new();
+    for i in 0..subgoals.num_rows() {
+        let key = (
+            s(&subgoals, "task_id", i),
+            i32c(&subgoals, "repeat_idx", i),
+            i32c(&subgoals, "high_idx", i),
+        );
+        anns.entry(key.0.clone()).or_default().insert(key.1);
+        ins.insert(key, s(&subgoals, "instruction", i));
+    }
+    let mut step_of = HashMap::new();
+    let mut nav_steps: HashMap<String, usize> = HashMap::new();
+    let nav = steps.column_by_name("is_nav").unwrap().as_boolean();
+    for i in 0..steps.num_rows() {
+        step_of.insert((s(&steps, "task_id", i), i32c(&steps, "t", i)), i);
+        if nav.value(i) {
+            *nav_steps.entry(s(&steps, "task_id", i)).or_default() += 1;
+        }
+    }
+    // One row per (navigation step, annotation with subgoal rows).
+    let expected: usize = anns.iter().map(|(task, a)| a.len() * nav_steps[task]).sum();
+    assert_eq!(ex.num_rows(), expected);
+    let vocab = alfred_prep::render::classes::vocabulary();
+    let st_tokens = steps.column_by_name("tokens").unwrap().as_list::<i32>();
+    let ex_vec = ex.column_by_name("token_vec").unwrap().as_list::<i32>();
+    let ex_ids = ex
+        .column_by_name("token_class_id")
+        .unwrap()
+        .as_list::<i32>();
+    let ex_views = ex.column_by_name("token_view").unwrap().as_list::<i32>();
+    let mut with_tokens = 0;
+    for i in 0..ex.num_rows() {
+        let task = s(&ex, "task_id", i);
+        let t = i32c(&ex, "t", i);
+        let h = i32c(&ex, "high_idx", i);
+        let r = i32c(&ex, "repeat_idx", i);
+        assert_eq!(s(&ex, "instruction", i), ins[&(task.clone(), r, h)]);
+        let si = step_of[&(task.clone(), t)];
+        assert!(nav.value(si));
+        assert_eq!(i32c(&steps, "high_idx", si), h);
+        for c in ["goal_sin", "goal_cos", "goal_dist"] {
+            assert_eq!(f64c(&ex, c, i), f64c(&steps, c, si), "{c}");
+        }
+        let toks = st_tokens.value(si);
+        let toks = toks.as_struct();
+        let vecs = ex_vec.value(i);
+        let vecs = vecs.as_fixed_size_list();
+        let ids = ex_ids.value(i);
+        let views = ex_views.value(i);
+        assert_eq!(vecs.len(), toks.len());
+        assert_eq!(ids.len(), toks.len());
+        assert_eq!(views.len(), toks.len());
+        with_tokens += usize::from(!toks.is_empty());
+        let classes = toks.column_by_name("class").unwrap().as_string::<i32>();
+        let tvec = toks.column_by_name("vec").unwrap().as_fixed_size_list();
+        for k in 0..toks.len() {
+            assert_eq!(
+                ids.as_primitive::<Int16Type>().value(k),
+                vocab.id(classes.value(k))
+            );
+            assert_ne!(
+                ids.as_primitive::<Int16Type>().value(k),
+                0,
+                "{}",
+                classes.value(k)
+            );
+            assert_eq!(
+                vecs.value(k).as_primitive::<Float32Type>().values(),
+                tvec.value(k).as_primitive::<Float32Type>().values()
+            );
+            assert_eq!(
+                views.as_primitive::<Int8Type>().value(k),
+                toks.column_by_name("view")
+                    .unwrap()
+                    .as_primitive::<Int8Type>()
+                    .value(k)
+            );
+        }
+    }
+    assert!(with_tokens > ex.num_rows() / 2);
+}
+
 /// `show` draws the picture a person checks first; keep it as a golden
 /// image (`UPDATE_GOLDEN=1 cargo test` rewrites it after an intended change).
 #[test]

@@ -368,6 +368,8 @@ fn shards_merge_into_the_unsharded_dataset() {
         "metrics.png",
         "show.png",
         "frames/valid_unseen/trial_T20190908_113610_425142.mcap",
+        "README.md",
+        "info.json",
     ] {
         assert_eq!(
             std::fs::read(whole.join(f)).unwrap(),

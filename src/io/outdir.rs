@@ -263,6 +263,24 @@ pub fn claim_table(out: &Path, table: &str) -> Result<(), IoError> {
     std::fs::write(&marker, b"").map_err(|e| IoError::file(&marker, e))
 }
 
+/// Claims the file `OUT/<name>` (the dataset card's): true when it does
+/// not exist yet or alfred-prep wrote it (its marker); false when a file of
+/// the user's, or a link, is there (the caller leaves it alone).
+pub fn claim_file(out: &Path, name: &str) -> Result<bool, IoError> {
+    let dest = out.join(name);
+    let marker = owned_marker(out, name);
+    match std::fs::symlink_metadata(&dest) {
+        Err(_) => {}
+        Ok(m) if m.is_file() && marker.exists() => return Ok(true),
+        Ok(_) => return Ok(false),
+    }
+    if let Some(parent) = marker.parent() {
+        std::fs::create_dir_all(parent).map_err(|e| IoError::file(parent, e))?;
+    }
+    std::fs::write(&marker, b"").map_err(|e| IoError::file(&marker, e))?;
+    Ok(true)
+}
+
 /// Every file under `dir`, as `/`-separated paths relative to it, sorted.
 pub fn files_under(dir: &Path) -> Result<Vec<String>, IoError> {
     let mut out = Vec::new();

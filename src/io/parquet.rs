@@ -21,7 +21,7 @@ use super::IoError;
 pub const SCHEMA_VERSION_KEY: &str = "schema_version";
 
 /// Rows after which a row group is closed at the next episode boundary.
-pub const ROW_GROUP_ROWS: usize = 65_536;
+pub const ROW_GROUP_ROWS: usize = 10_000;
 
 /// A finished output file: path relative to the output root, rows, sha256.
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]

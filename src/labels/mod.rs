@@ -21,6 +21,11 @@ pub struct EpisodeLabels {
     pub steps: RecordBatch,
     /// Rows of the `subgoals` table.
     pub subgoals: RecordBatch,
+    /// Rows of the `examples` table (with a panorama index only).
+    pub examples: Option<RecordBatch>,
+    /// Annotations with subgoal rows (those whose `high_descs` count equals
+    /// the subgoal count).
+    pub usable_annotations: usize,
     /// Navigation subgoals whose replayed end pose differs from the planner's.
     pub location_mismatches: usize,
     /// Annotations left out of `subgoals` because their `high_descs` count
@@ -60,6 +65,7 @@ pub fn episode_labels(
     let mut dist_b = Float64Builder::with_capacity(n);
     let mut held_b = StringBuilder::with_capacity(n, n * 24);
     let held = held_objects(ep);
+    let mut goal_vals: Vec<Option<(f64, f64, f64)>> = Vec::with_capacity(n);
     for (t, (a, pose)) in ep.low.iter().zip(&poses).enumerate() {
         held_b.append_option(held[t].as_deref());
         let sub = &ep.subgoals[a.high_idx];
@@ -79,7 +85,9 @@ pub fn episode_labels(
             sin_b.append_value(g.sin);
             cos_b.append_value(g.cos);
             dist_b.append_value(g.dist);
+            goal_vals.push(Some((g.sin, g.cos, g.dist)));
         } else {
+            goal_vals.push(None);
             sin_b.append_value(0.0);
             cos_b.append_value(0.0);
             dist_b.append_null();
@@ -104,6 +112,7 @@ pub fn episode_labels(
     ];
     let mut cols = cols;
     let mut missing_panoramas = 0;
+    let mut examples = None;
     let schema = match panoramas {
         None => schema::steps(),
         Some(idx) => {
@@ -122,6 +131,8 @@ pub fn episode_labels(
                 })
                 .collect();
             cols.push(tokens::tokens_column(&rows));
+            cols.extend(tokens::token_tensor_columns(rows.iter().map(Vec::as_slice)));
+            examples = Some(example_rows(split, ep, &goal_vals, &rows));
             schema::steps_with_tokens()
         }
     };
@@ -131,6 +142,8 @@ pub fn episode_labels(
     EpisodeLabels {
         steps,
         subgoals,
+        examples,
+        usable_annotations: ep.annotations.len() - high_descs_mismatches,
         location_mismatches: location_mismatches(ep, &goals),
         high_descs_mismatches,
         missing_panoramas,
@@ -186,6 +199,65 @@ fn subgoal_rows(split: &str, ep: &Episode) -> (RecordBatch, usize) {
     let batch =
         RecordBatch::try_new(schema::subgoals(), cols).expect("subgoal columns match the schema");
     (batch, mismatches)
+}
+
+/// The `examples` rows: for every annotation with subgoal rows, one row per
+/// navigation step with the instructions of its subgoal (L_k, L_k+1), the
+/// goal angle as in `steps`, and the step's tokens.
+fn example_rows(
+    split: &str,
+    ep: &Episode,
+    goals: &[Option<(f64, f64, f64)>],
+    tokens: &[Vec<tokens::Token>],
+) -> RecordBatch {
+    let k = ep.subgoals.len();
+    let mut split_b = StringBuilder::new();
+    let mut task_b = StringBuilder::new();
+    let mut rep_b = Int32Builder::new();
+    let mut t_b = Int32Builder::new();
+    let mut hi_b = Int32Builder::new();
+    let mut ins_b = StringBuilder::new();
+    let mut next_b = StringBuilder::new();
+    let mut sin_b = Float64Builder::new();
+    let mut cos_b = Float64Builder::new();
+    let mut dist_b = Float64Builder::new();
+    let mut rows: Vec<&[tokens::Token]> = Vec::new();
+    for (repeat_idx, ann) in ep.annotations.iter().enumerate() {
+        if ann.high_descs.len() != k {
+            continue;
+        }
+        for (t, a) in ep.low.iter().enumerate() {
+            let Some((sin, cos, dist)) = goals[t] else {
+                continue;
+            };
+            let h = a.high_idx;
+            split_b.append_value(split);
+            task_b.append_value(&ep.task_id);
+            rep_b.append_value(repeat_idx as i32);
+            t_b.append_value(t as i32);
+            hi_b.append_value(h as i32);
+            ins_b.append_value(&ann.high_descs[h]);
+            next_b.append_option(ann.high_descs.get(h + 1));
+            sin_b.append_value(sin);
+            cos_b.append_value(cos);
+            dist_b.append_value(dist);
+            rows.push(&tokens[t]);
+        }
+    }
+    let mut cols: Vec<ArrayRef> = vec![
+        Arc::new(split_b.finish()),
+        Arc::new(task_b.finish()),
+        Arc::new(rep_b.finish()),
+        Arc::new(t_b.finish()),
+        Arc::new(hi_b.finish()),
+        Arc::new(ins_b.finish()),
+        Arc::new(next_b.finish()),
+        Arc::new(sin_b.finish()),
+        Arc::new(cos_b.finish()),
+        Arc::new(dist_b.finish()),
+    ];
+    cols.extend(tokens::token_tensor_columns(rows.iter().copied()));
+    RecordBatch::try_new(schema::examples(), cols).expect("example columns match the schema")
 }
 
 /// One row of the `episodes` table.

@@ -268,6 +268,38 @@ pub fn tokens_column(rows: &[Vec<Token>]) -> ArrayRef {
     ))
 }
 
+/// The tensor-friendly twins of [`tokens_column`]: `token_vec`
+/// (list of 5-vectors), `token_class_id` (list of vocabulary ids) and
+/// `token_view` (list of view indices), in [`crate::schema::token_tensor_fields`]'s order.
+pub fn token_tensor_columns<'a>(rows: impl Iterator<Item = &'a [Token]> + Clone) -> Vec<ArrayRef> {
+    let fields = crate::schema::token_tensor_fields();
+    let item = |i: usize| match fields[i].data_type() {
+        arrow::datatypes::DataType::List(f) => f.clone(),
+        _ => unreachable!("token tensor columns are lists"),
+    };
+    let offsets = || OffsetBuffer::from_lengths(rows.clone().map(<[Token]>::len));
+    let all = || rows.clone().flatten();
+    let vec_field = Arc::new(arrow::datatypes::Field::new(
+        "item",
+        arrow::datatypes::DataType::Float32,
+        false,
+    ));
+    let vecs = FixedSizeListArray::new(
+        vec_field,
+        5,
+        Arc::new(Float32Array::from_iter_values(all().flat_map(|t| t.vec))),
+        None,
+    );
+    let vocab = crate::render::classes::vocabulary();
+    let ids = arrow::array::Int16Array::from_iter_values(all().map(|t| vocab.id(&t.class)));
+    let views = Int8Array::from_iter_values(all().map(|t| t.view));
+    vec![
+        Arc::new(ListArray::new(item(0), offsets(), Arc::new(vecs), None)),
+        Arc::new(ListArray::new(item(1), offsets(), Arc::new(ids), None)),
+        Arc::new(ListArray::new(item(2), offsets(), Arc::new(views), None)),
+    ]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -18,8 +18,9 @@ use crate::pipeline::report::RunReport;
 use crate::pipeline::shard::{self, Shard};
 use crate::schema;
 
-/// The tables this stage owns under `OUT`.
-pub const TABLES: [&str; 3] = ["steps", "subgoals", "episodes"];
+/// The tables this stage owns under `OUT` (`examples` only with
+/// `--panoramas`).
+pub const TABLES: [&str; 4] = ["steps", "subgoals", "episodes", "examples"];
 
 /// A validated `labels` configuration.
 #[derive(Debug, Clone)]
@@ -101,7 +102,7 @@ impl LabelsSummary {
     pub fn text(&self, out: &std::path::Path) -> String {
         let r = &self.report;
         format!(
-            "labels: read {} episodes in {:.2} s, wrote {} ({} steps, {} subgoal rows, {} episode rows) to {}; \
+            "labels: read {} episodes in {:.2} s, wrote {} ({} steps, {} subgoal rows, {} episode rows{}) to {}; \
              skipped {} ({}); rejected {} ({}); quirks: {}.",
             r.read,
             self.seconds,
@@ -109,6 +110,10 @@ impl LabelsSummary {
             self.rows("steps"),
             self.rows("subgoals"),
             self.rows("episodes"),
+            match self.rows("examples") {
+                0 => String::new(),
+                n => format!(", {n} examples"),
+            },
             out.display(),
             r.skipped.values().sum::<u64>(),
             RunReport::counts_text(&r.skipped),
@@ -206,7 +211,24 @@ pub fn run(cfg: &LabelsConfig) -> Result<LabelsSummary, StageError> {
         schema::episodes(),
         per,
     )?
-    .with_shard(suffix);
+    .with_shard(suffix.clone());
+    let mut examples = match panoramas {
+        Some(_) => Some(
+            ShardedWriter::new(
+                &staging.table_dir("examples"),
+                "examples",
+                schema::examples(),
+                per,
+            )?
+            .with_shard(suffix),
+        ),
+        None => None,
+    };
+    let tables = if panoramas.is_some() {
+        &TABLES[..]
+    } else {
+        &TABLES[..3]
+    };
 
     let pb = progress::bar(refs.len() as u64, "labels", cfg.progress);
     let mut report = RunReport::default();
@@ -270,9 +292,17 @@ pub fn run(cfg: &LabelsConfig) -> Result<LabelsSummary, StageError> {
                         report.record(&r.path, &e, |_| {});
                         *row
                     }
-                    Work::Labelled(row, labels, missing_end) => {
+                    Work::Labelled(mut row, labels, missing_end) => {
                         steps.write_episode(&labels.steps)?;
                         subgoals.write_episode(&labels.subgoals)?;
+                        if let (Some(w), Some(b)) = (examples.as_mut(), &labels.examples) {
+                            w.write_episode(b)?;
+                        }
+                        if labels.usable_annotations == 0 {
+                            // Steps are written, but no annotation gives
+                            // subgoal (or example) rows.
+                            row.status = "high_descs_mismatch".into();
+                        }
                         report.written += 1;
                         report.quirk("missing_end", missing_end as u64);
                         report.quirk("location_mismatch", labels.location_mismatches as u64);
@@ -291,9 +321,12 @@ pub fn run(cfg: &LabelsConfig) -> Result<LabelsSummary, StageError> {
     let mut outputs = steps.finish()?;
     outputs.extend(subgoals.finish()?);
     outputs.extend(episodes.finish()?);
+    if let Some(w) = examples {
+        outputs.extend(w.finish()?);
+    }
     match cfg.shard {
-        None => staging.commit(&TABLES)?,
-        Some(sh) => staging.commit_merge(&TABLES, &|_, f| sh.replaces(f))?,
+        None => staging.commit(tables)?,
+        Some(sh) => staging.commit_merge(tables, &|_, f| sh.replaces(f))?,
     }
     let seconds = start.elapsed().as_secs_f64();
     let entry = json!({
@@ -313,6 +346,7 @@ pub fn run(cfg: &LabelsConfig) -> Result<LabelsSummary, StageError> {
     });
     if cfg.shard.is_none() {
         manifest::update_stage(&cfg.out, "labels", entry.clone())?;
+        crate::pipeline::card::write(&cfg.out)?;
     }
     Ok(LabelsSummary {
         report,

@@ -2,6 +2,7 @@
 //! and a run report.
 
 pub mod calibrate;
+pub mod card;
 pub mod eval;
 pub mod labels;
 pub mod panoramas;

@@ -107,10 +107,13 @@ impl Kind {
                 }
                 v
             }
-            Kind::Labels => ["steps", "subgoals", "episodes"]
-                .iter()
-                .map(|t| out.join(t))
-                .collect(),
+            Kind::Labels => {
+                let with_examples = args.iter().any(|(k, _)| k == "panoramas");
+                crate::pipeline::labels::TABLES[..if with_examples { 4 } else { 3 }]
+                    .iter()
+                    .map(|t| out.join(t))
+                    .collect()
+            }
             Kind::Rollouts | Kind::Show => vec![out.to_path_buf()],
             Kind::Eval => [
                 "per_unit.parquet",

@@ -644,6 +644,7 @@ fn merge(
             let entries: Vec<Value> = recs.iter().map(|r| r.entry.clone()).collect();
             let entry = merge_entries(&entries, n);
             manifest::update_stage(&out, spec.kind.name(), entry.clone())?;
+            crate::pipeline::card::write(&out)?;
             let files: Vec<WrittenFile> = recs.iter().flat_map(|r| r.outputs.clone()).collect();
             Ok((
                 Outcome {
@@ -896,6 +897,7 @@ fn describe(kind: Kind, p: &Path) -> &'static str {
         (Kind::Panoramas, _) => "Parquet: detections per (step, view)",
         (Kind::Labels, "steps") => "Parquet: goal angles (and tokens) per step",
         (Kind::Labels, "subgoals") => "Parquet: granular instruction examples",
+        (Kind::Labels, "examples") => "Parquet: one row per (nav step, annotation): train on this",
         (Kind::Labels, _) => "Parquet: one row per episode read",
         (Kind::Rollouts, _) => "JSON Lines rollouts",
         (Kind::Eval, "metrics.md") => "metrics table (Markdown)",

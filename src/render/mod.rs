@@ -2,6 +2,7 @@
 //! which backend runs.
 
 pub mod calibrate;
+pub mod classes;
 pub mod draw;
 pub mod proxy;
 pub mod sizes;

@@ -1,0 +1,297 @@
+//! The dataset card: `OUT/README.md` (a Hugging Face dataset card: YAML
+//! `configs`, one per table, so `datasets.load_dataset(OUT)` reads the
+//! training table and `load_dataset(OUT, "steps")` any other) and
+//! `OUT/info.json` (schema and tool version, rows per table and split, the
+//! class vocabulary, token statistics for normalisation). Both are made
+//! from the tables under `OUT` as they are after a stage commits, so they
+//! always describe what is there; both are deterministic (no paths, times
+//! or thread counts) and listed in the manifest under `dataset_card`.
+//! Neither is written over a file of that name that alfred-prep did not
+//! write.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use arrow::array::{Array, AsArray};
+use arrow::datatypes::Float32Type;
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::arrow::ProjectionMask;
+use serde_json::{json, Value};
+
+use crate::io::outdir::claim_file;
+use crate::io::{manifest, IoError};
+
+/// The tables a card describes, in the order it lists them, and what each is.
+const TABLES: [(&str, &str); 5] = [
+    (
+        "examples",
+        "one row per (navigation step, annotation with subgoal rows): the instructions L_k and \
+         L_k+1, the goal angle (sin, cos, distance) and the step's spatial tokens as tensors \
+         (`token_vec` [N, 5], `token_class_id` [N], `token_view` [N]). Train on this table.",
+    ),
+    (
+        "steps",
+        "one row per expert low action: the pose before it, the goal angle of navigation steps, \
+         the held object, and (with panoramas) the spatial tokens.",
+    ),
+    (
+        "subgoals",
+        "one row per (episode, annotation, subgoal): the granular instructions and the step span.",
+    ),
+    (
+        "episodes",
+        "one row per episode read, with its status (`ok`, or why it was skipped or rejected).",
+    ),
+    (
+        "panoramas",
+        "one row per (navigation step, view): the eight views 45 degrees apart and their \
+         detections.",
+    ),
+];
+
+/// The card's two files.
+pub const FILES: [&str; 2] = ["README.md", "info.json"];
+
+fn parquet_files(dir: &Path) -> Vec<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|x| x == "parquet"))
+                .collect()
+        })
+        .unwrap_or_default();
+    files.sort();
+    files
+}
+
+/// Running sums of the token vector components.
+#[derive(Default)]
+struct Moments {
+    n: u64,
+    sum: [f64; 5],
+    sq: [f64; 5],
+}
+
+impl Moments {
+    fn json(&self) -> Value {
+        let n = self.n.max(1) as f64;
+        let mean: Vec<f64> = self.sum.iter().map(|s| s / n).collect();
+        let std: Vec<f64> = self
+            .sq
+            .iter()
+            .zip(&mean)
+            .map(|(q, m)| (q / n - m * m).max(0.0).sqrt())
+            .collect();
+        json!({"tokens": self.n, "mean": mean, "std": std})
+    }
+}
+
+/// What one table holds: rows per split, columns, and (for `steps`) the
+/// token moments per split (the same for a sharded and a whole run).
+struct TableInfo {
+    rows: BTreeMap<String, u64>,
+    columns: Vec<String>,
+    moments: BTreeMap<String, Moments>,
+}
+
+fn table_info(dir: &Path, with_moments: bool) -> Result<Option<TableInfo>, IoError> {
+    let files = parquet_files(dir);
+    if files.is_empty() {
+        return Ok(None);
+    }
+    let mut info = TableInfo {
+        rows: BTreeMap::new(),
+        columns: Vec::new(),
+        moments: BTreeMap::new(),
+    };
+    for path in &files {
+        let f = std::fs::File::open(path).map_err(|e| IoError::file(path, e))?;
+        let b =
+            ParquetRecordBatchReaderBuilder::try_new(f).map_err(|e| IoError::parquet(path, e))?;
+        let schema = b.schema().clone();
+        info.columns = schema.fields().iter().map(|f| f.name().clone()).collect();
+        let wanted: Vec<usize> = ["split", "token_vec"]
+            .iter()
+            .filter(|c| with_moments || **c == "split")
+            .filter_map(|c| schema.index_of(c).ok())
+            .collect();
+        let mask = ProjectionMask::roots(b.parquet_schema(), wanted);
+        let reader = b
+            .with_projection(mask)
+            .build()
+            .map_err(|e| IoError::parquet(path, e))?;
+        for batch in reader {
+            let batch = batch.map_err(|e| IoError::parquet(path, e.into()))?;
+            let Some(split) = batch.column_by_name("split") else {
+                continue;
+            };
+            let split = split.as_string::<i32>();
+            let vecs = batch
+                .column_by_name("token_vec")
+                .map(|c| c.as_list::<i32>());
+            for i in 0..batch.num_rows() {
+                let s = split.value(i);
+                *info.rows.entry(s.to_string()).or_default() += 1;
+                let Some(vecs) = vecs else { continue };
+                let row = vecs.value(i);
+                let row = row.as_fixed_size_list();
+                let values = row.values().as_primitive::<Float32Type>();
+                for which in [s, "all"] {
+                    let m = info.moments.entry(which.to_string()).or_default();
+                    m.n += row.len() as u64;
+                    for (k, v) in values.values().iter().enumerate() {
+                        let v = *v as f64;
+                        m.sum[k % 5] += v;
+                        m.sq[k % 5] += v * v;
+                    }
+                }
+            }
+        }
+    }
+    Ok(Some(info))
+}
+
+/// The manifest entry of `stage` without what differs between runs (paths,
+/// times, thread counts): how the tables were made.
+fn how_made(m: &Value, stage: &str) -> Option<Value> {
+    let args = m["stages"][stage]["arguments"].as_object()?;
+    let keep: serde_json::Map<String, Value> = args
+        .iter()
+        .filter(|(k, _)| {
+            !matches!(
+                k.as_str(),
+                "data" | "layouts" | "panoramas" | "jobs" | "shard"
+            )
+        })
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
+    Some(Value::Object(keep))
+}
+
+/// Writes (or rewrites) the card of `out` from the tables there. Where a
+/// `README.md` or `info.json` that alfred-prep did not write is in the way,
+/// says so on stderr and leaves it (the card is not written).
+pub fn write(out: &Path) -> Result<(), IoError> {
+    for f in FILES {
+        if !claim_file(out, f)? {
+            eprintln!(
+                "alfred-prep: {}: exists and was not written by alfred-prep; the dataset card \
+                 (README.md, info.json) was not written",
+                out.join(f).display()
+            );
+            return Ok(());
+        }
+    }
+    let mut tables = Vec::new();
+    for (name, about) in TABLES {
+        if let Some(info) = table_info(&out.join(name), name == "steps")? {
+            tables.push((name, about, info));
+        }
+    }
+    if tables.is_empty() {
+        return Ok(());
+    }
+    let m = manifest::read(out).unwrap_or(Value::Null);
+    let vocab = crate::render::classes::vocabulary();
+    let mut table_json = serde_json::Map::new();
+    for (name, _, info) in &tables {
+        table_json.insert(
+            name.to_string(),
+            json!({
+                "data_files": format!("{name}/*.parquet"),
+                "rows": info.rows.values().sum::<u64>(),
+                "rows_per_split": info.rows,
+                "columns": info.columns,
+            }),
+        );
+    }
+    let moments = tables
+        .iter()
+        .find(|(n, ..)| *n == "steps")
+        .map(|(.., i)| &i.moments)
+        .filter(|m| !m.is_empty());
+    let info = json!({
+        "schema_version": crate::schema::SCHEMA_VERSION,
+        "tool": format!("alfred-prep {}", env!("CARGO_PKG_VERSION")),
+        "made_with": {
+            "panoramas": how_made(&m, "panoramas"),
+            "labels": how_made(&m, "labels"),
+        },
+        "tables": table_json,
+        "classes": {
+            "version": vocab.version,
+            "unknown_id": 0,
+            "ids": vocab.classes.iter().map(|c| (c.clone(), json!(vocab.id(c)))).collect::<serde_json::Map<_, _>>(),
+        },
+        "token_vec": moments.map(|ms| json!({
+            "components": ["sin theta", "cos theta", "sin phi", "w", "h"],
+            "per_split": ms.iter().map(|(s, m)| (s.clone(), m.json())).collect::<serde_json::Map<_, _>>(),
+        })),
+    });
+    let mut info_text = serde_json::to_vec_pretty(&info).expect("JSON serialises");
+    info_text.push(b'\n');
+    let card = card_text(
+        &tables
+            .iter()
+            .map(|(n, a, i)| (*n, *a, i))
+            .collect::<Vec<_>>(),
+    );
+    let tmp = out.join(crate::io::outdir::STATE_DIR).join("tmp");
+    crate::io::write_atomic_in(&out.join("info.json"), &info_text, Some(&tmp))?;
+    crate::io::write_atomic_in(&out.join("README.md"), card.as_bytes(), Some(&tmp))?;
+    let files: Vec<Value> = [
+        ("README.md", card.as_bytes()),
+        ("info.json", &info_text[..]),
+    ]
+    .iter()
+    .map(|(p, b)| json!({"path": p, "sha256": crate::io::parquet::sha256_hex(b)}))
+    .collect();
+    manifest::update_stage(out, "dataset_card", json!({"outputs": files}))
+}
+
+fn card_text(tables: &[(&str, &str, &TableInfo)]) -> String {
+    let mut s = String::from("---\nconfigs:\n");
+    for (i, (name, ..)) in tables.iter().enumerate() {
+        s.push_str(&format!("- config_name: {name}\n"));
+        if i == 0 {
+            s.push_str("  default: true\n");
+        }
+        s.push_str(&format!(
+            "  data_files:\n  - split: train\n    path: \"{name}/*.parquet\"\n"
+        ));
+    }
+    s.push_str("tags:\n- embodied-ai\n- alfred\n- vision-and-language-navigation\n---\n\n");
+    s.push_str(
+        "# ALFRED navigation data prepared by alfred-prep\n\n\
+         Expert trajectories of the ALFRED benchmark (json_2.1.0) replayed into training tables \
+         for goal localisation, as in \"Are We There Yet? Learning to Localize in Embodied \
+         Instruction Following\" (Storks et al., 2021): goal angles per step, eight-view \
+         panoramas with detections, spatial tokens, and the granular instructions.\n\n",
+    );
+    s.push_str(&format!(
+        "Schema version {}, made by alfred-prep {} (see `info.json` for the counts, the class \
+         vocabulary and the token statistics; `manifest.json` for the run). Every table carries \
+         the ALFRED split (`train`, `valid_seen`, ...) in its `split` column: the Hugging Face \
+         split `train` below is the whole table.\n\n",
+        crate::schema::SCHEMA_VERSION,
+        env!("CARGO_PKG_VERSION")
+    ));
+    s.push_str("| table | rows | per ALFRED split | what it is |\n|---|---|---|---|\n");
+    for (name, about, info) in tables {
+        let per: Vec<String> = info.rows.iter().map(|(k, v)| format!("{k} {v}")).collect();
+        s.push_str(&format!(
+            "| `{name}` | {} | {} | {about} |\n",
+            info.rows.values().sum::<u64>(),
+            per.join(", ")
+        ));
+    }
+    s.push_str(&format!(
+        "\n```python\nfrom datasets import load_dataset\nds = load_dataset(\"path/to/this/folder\")  # {}\nsteps = load_dataset(\"path/to/this/folder\", \"steps\")\n```\n\n\
+         Token class ids (`token_class_id`) come from a fixed vocabulary (`info.json` \
+         `classes`; 0 is a class outside it), the same for every dataset alfred-prep writes. \
+         `info.json` `token_vec` holds the mean and standard deviation of each token-vector \
+         component per split, for normalisation (use `train`'s).\n",
+        tables[0].0
+    ));
+    s
+}
