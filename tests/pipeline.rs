@@ -88,9 +88,17 @@ fn fixture_pipeline_runs_end_to_end_and_skips_what_is_up_to_date() {
         "metrics.png",
         "show.png",
         "manifest.json",
+        "examples",
+        "README.md",
+        "info.json",
     ] {
         assert!(out.join(f).exists(), "{f} missing:\n{table}");
     }
+    // The reference rollouts have teacher-forced records: F1 and exact are
+    // filled; what needs a simulator says so.
+    let md = std::fs::read_to_string(out.join("metrics.md")).unwrap();
+    assert!(md.contains("| expert | 100.0 | 100.0 | 100.0 | 100.0 | 100.0 |"), "{md}");
+    assert!(md.contains("need goal-mode rollouts"), "{md}");
     let st = statuses(&table);
     assert_eq!(st.len(), 6, "{table}");
     assert!(st.values().all(|s| s == "ran"), "{table}");

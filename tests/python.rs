@@ -21,7 +21,10 @@ fn python_loader_and_dataset_card() {
         .output()
         .is_ok_and(|o| o.status.success());
     if !has_pyarrow {
-        assert!(required.is_none(), "ALFRED_PREP_PYTHON={python} has no pyarrow and numpy");
+        assert!(
+            required.is_none(),
+            "ALFRED_PREP_PYTHON={python} has no pyarrow and numpy"
+        );
         eprintln!("python_loader_and_dataset_card: no python3 with pyarrow and numpy: not run");
         return;
     }
@@ -47,7 +50,10 @@ fn python_loader_and_dataset_card() {
         "{stdout}\n{}",
         String::from_utf8_lossy(&o.stderr)
     );
-    assert!(stdout.contains("padded batches match the table"), "{stdout}");
+    assert!(
+        stdout.contains("padded batches match the table"),
+        "{stdout}"
+    );
     if required.is_some() {
         assert!(stdout.contains("every table of the card loads"), "{stdout}");
     }

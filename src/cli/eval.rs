@@ -166,7 +166,8 @@ pub struct RolloutsArgs {
     /// expert, truncate:K or stop.
     #[arg(long, default_value = "expert")]
     policy: String,
-    /// subgoal or teacher_forced.
+    /// subgoal, teacher_forced, or both as subgoal,teacher_forced (per
+    /// episode, the records of each mode in this order).
     #[arg(long, default_value = "subgoal")]
     mode: String,
     /// Output file (JSON Lines).
@@ -187,11 +188,23 @@ pub struct RolloutsArgs {
 impl RolloutsArgs {
     pub(crate) fn config(self) -> anyhow::Result<RolloutsConfig> {
         let a = self;
-        let mode = match a.mode.as_str() {
-            "subgoal" => Mode::Subgoal,
-            "teacher_forced" => Mode::TeacherForced,
-            m => anyhow::bail!("unknown mode '{m}': use subgoal or teacher_forced"),
-        };
+        let mut modes = Vec::new();
+        for m in super::comma_list(&a.mode) {
+            let mode = match m.as_str() {
+                "subgoal" => Mode::Subgoal,
+                "teacher_forced" => Mode::TeacherForced,
+                m => anyhow::bail!(
+                    "unknown mode '{m}': use subgoal, teacher_forced or both (subgoal,teacher_forced)"
+                ),
+            };
+            if modes.contains(&mode) {
+                anyhow::bail!("mode {m} is given twice");
+            }
+            modes.push(mode);
+        }
+        if modes.is_empty() {
+            anyhow::bail!("--mode needs subgoal, teacher_forced or both");
+        }
         let out = match a.shard {
             Some(s) => s.path(&a.out),
             None => a.out.clone(),
@@ -201,7 +214,7 @@ impl RolloutsArgs {
             data: a.data,
             splits: a.splits.as_deref().map(super::comma_list),
             policy: Policy::parse(&a.policy).map_err(anyhow::Error::msg)?,
-            mode,
+            modes,
             out: a.out,
             jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
             shard: a.shard,

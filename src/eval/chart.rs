@@ -75,7 +75,7 @@ pub fn metrics_png(sets: &[(String, SetAcc)]) -> Vec<u8> {
                         PALETTE[b % PALETTE.len()],
                     );
                 }
-                None => text(&mut img, x, bottom - 10, "-", 1, [150, 150, 150]),
+                None => text(&mut img, x, bottom - 10, "N/A", 1, [150, 150, 150]),
             }
         }
         text(&mut img, gx, bottom + 8, label, 1, [0, 0, 0]);
@@ -92,6 +92,30 @@ pub fn metrics_png(sets: &[(String, SetAcc)]) -> Vec<u8> {
             &format!("{name} {split}"),
             1,
             [0, 0, 0],
+        );
+    }
+    // What the N/A groups need.
+    let notes = super::report::missing_notes(sets);
+    let short: Vec<&str> = notes
+        .iter()
+        .map(|n| {
+            if n.starts_with("SR,") {
+                "N/A SR / GC / PLW SR: NEED GOAL-MODE ROLLOUTS FROM A SIMULATOR (AI2-THOR)"
+            } else if n.starts_with("Action F1") {
+                "N/A ACTION F1: NEEDS TEACHER-FORCED ROLLOUTS"
+            } else {
+                "N/A NAV SR: NEEDS SUBGOAL-MODE ROLLOUTS"
+            }
+        })
+        .collect();
+    for (i, n) in short.iter().enumerate() {
+        text(
+            &mut img,
+            left,
+            H as i64 - 14 - 12 * (short.len() - 1 - i) as i64,
+            n,
+            1,
+            [120, 120, 120],
         );
     }
     crate::render::draw::png_bytes(&img)

@@ -197,6 +197,35 @@ fn shown_splits(sets: &[(String, SetAcc)]) -> Vec<String> {
     out
 }
 
+/// What the empty columns need, when no set has units for them: action F1
+/// and exact match need teacher-forced records, Nav SR subgoal records,
+/// SR and GC goal-mode records (final states from a simulator).
+pub fn missing_notes(sets: &[(String, SetAcc)]) -> Vec<&'static str> {
+    let any = |key: &str| {
+        sets.iter()
+            .any(|(_, s)| s.overall.values().any(|a| !a.metrics()[key].is_null()))
+    };
+    let mut notes = Vec::new();
+    if !any("action_f1") {
+        notes.push(
+            "Action F1 and Exact need teacher-forced rollouts (`rollouts --mode teacher_forced`).",
+        );
+    }
+    if !any("nav_sr") {
+        notes.push("Nav SR needs subgoal-mode rollouts (`rollouts --mode subgoal`).");
+    }
+    if !any("sr") {
+        notes.push(
+            "SR, GC, PLW-SR and PLW-GC need goal-mode rollouts: the whole task run by a policy \
+             in a simulator (AI2-THOR), whose final states give success and the goal \
+             conditions. The proxy backend has no simulator, so `alfred-prep rollouts` writes \
+             subgoal and teacher-forced records only; goal-mode records from elsewhere are \
+             scored.",
+        );
+    }
+    notes
+}
+
 fn cell(v: &Value) -> String {
     v.as_f64()
         .map(|x| format!("{:.1}", 100.0 * x))
@@ -233,6 +262,12 @@ pub fn metrics_markdown(sets: &[(String, SetAcc)]) -> String {
             }
         }
         md += &format!("| {} |\n", row.join(" | "));
+    }
+    let notes = missing_notes(sets);
+    if !notes.is_empty() {
+        md += "\n`–` columns: ";
+        md += &notes.join(" ");
+        md += "\n";
     }
     md += "\n## Per task type\n\n| Rollouts | Split | Task type | Action F1 | Nav SR | SR | GC | PLW-SR | PLW-GC |\n|---|---|---|---|---|---|---|---|---|\n";
     for (name, s) in sets {

@@ -55,8 +55,9 @@ pub struct RolloutsConfig {
     pub splits: Option<Vec<String>>,
     /// Policy.
     pub policy: Policy,
-    /// `subgoal` or `teacher_forced`.
-    pub mode: Mode,
+    /// `subgoal`, `teacher_forced` or both: per episode, the records of
+    /// each mode in this order.
+    pub modes: Vec<Mode>,
     /// Output JSON Lines file.
     pub out: PathBuf,
     /// Worker threads.
@@ -137,7 +138,11 @@ pub fn run(cfg: &RolloutsConfig) -> Result<(RunReport, usize), StageError> {
             let parsed = res.and_then(|(id, p)| first.claim(&id).map(|()| p));
             match parsed {
                 Ok(Parsed::Episode(ep)) => {
-                    let rs = episode_rollouts(&ep, cfg.policy, cfg.mode);
+                    let rs: Vec<Rollout> = cfg
+                        .modes
+                        .iter()
+                        .flat_map(|&m| episode_rollouts(&ep, cfg.policy, m))
+                        .collect();
                     report.written += u64::from(!rs.is_empty());
                     for r in rs {
                         text.push_str(&to_line(&r));
