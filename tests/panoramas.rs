@@ -410,7 +410,19 @@ fn frames_as_mcap_for_foxglove() {
     assert_eq!(topics["/goal"].0, "foxglove.SceneUpdate");
     let nav_steps = topics["/goal_angle"].1;
     assert!(nav_steps > 10);
-    assert!(topics.values().all(|(_, n)| *n == nav_steps));
+    // One message per navigation step on every topic but /tf (the agent
+    // and its eight cameras) and /instruction (one per subgoal).
+    for (topic, (_, n)) in &topics {
+        match topic.as_str() {
+            "/tf" => assert_eq!(*n, 9 * nav_steps),
+            "/instruction" => assert!(*n >= 1 && *n < nav_steps),
+            _ => assert_eq!(*n, nav_steps, "{topic}"),
+        }
+    }
+    assert_eq!(
+        topics["/view_3/calibration"].0,
+        "foxglove.CameraCalibration"
+    );
     assert!(last_time > 0);
     assert!(a
         .join("frames/valid_unseen/trial_T20190908_113610_425142.mcap")

@@ -97,7 +97,10 @@ fn fixture_pipeline_runs_end_to_end_and_skips_what_is_up_to_date() {
     // The reference rollouts have teacher-forced records: F1 and exact are
     // filled; what needs a simulator says so.
     let md = std::fs::read_to_string(out.join("metrics.md")).unwrap();
-    assert!(md.contains("| expert | 100.0 | 100.0 | 100.0 | 100.0 | 100.0 |"), "{md}");
+    assert!(
+        md.contains("| expert | 100.0 | 100.0 | 100.0 | 100.0 | 100.0 |"),
+        "{md}"
+    );
     assert!(md.contains("need goal-mode rollouts"), "{md}");
     let st = statuses(&table);
     assert_eq!(st.len(), 6, "{table}");

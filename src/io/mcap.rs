@@ -1,10 +1,14 @@
 //! Per-episode MCAP files for Foxglove (SPEC section 6): the eight views as
-//! `foxglove.CompressedImage` (PNG), their boxes as
-//! `foxglove.ImageAnnotations`, the agent pose as `foxglove.FrameTransform`,
-//! the goal direction as a `foxglove.SceneUpdate` arrow and the goal angle
-//! as a plottable message. JSON encoding with `jsonschema` schemas; log
-//! times from the step index at ALFRED's 5 fps, so the bytes depend only on
-//! the data.
+//! `foxglove.CompressedImage` (PNG) with a `foxglove.CameraCalibration`
+//! each, their boxes as `foxglove.ImageAnnotations`, the agent pose and the
+//! eight camera frames as `foxglove.FrameTransform`, the goal direction as
+//! a `foxglove.SceneUpdate` arrow, the goal angle as a plottable message,
+//! the current instruction (L_k of the first annotation) on
+//! `/instruction`, and an `episode` metadata record (task_id, split, floor
+//! plan, task type, task_desc). Every message holds every field the
+//! official Foxglove schemas require (tests/foxglove.rs validates them).
+//! JSON encoding with `jsonschema` schemas; log times from the step index
+//! at ALFRED's 5 fps, so the bytes depend only on the data.
 
 use std::collections::BTreeMap;
 use std::io::{BufWriter, Seek, Write};
@@ -90,6 +94,29 @@ pub fn schemas() -> Vec<(&'static str, Value)> {
             }),
         ),
         (
+            "foxglove.CameraCalibration",
+            json!({
+                "type": "object",
+                "properties": {"timestamp": time_schema(), "frame_id": {"type": "string"},
+                    "width": {"type": "integer"}, "height": {"type": "integer"},
+                    "distortion_model": {"type": "string"},
+                    "D": {"type": "array", "items": {"type": "number"}},
+                    "K": {"type": "array", "items": {"type": "number"}},
+                    "R": {"type": "array", "items": {"type": "number"}},
+                    "P": {"type": "array", "items": {"type": "number"}}}
+            }),
+        ),
+        (
+            "alfred_prep.Instruction",
+            json!({
+                "type": "object",
+                "properties": {"t": {"type": "integer"}, "repeat_idx": {"type": "integer"},
+                    "high_idx": {"type": "integer"}, "subgoal_type": {"type": "string"},
+                    "instruction": {"type": "string"}, "next_instruction": {"type": "string"}},
+                "required": ["t", "repeat_idx", "high_idx", "subgoal_type", "instruction", "next_instruction"]
+            }),
+        ),
+        (
             "alfred_prep.GoalAngle",
             json!({
                 "type": "object",
@@ -97,6 +124,26 @@ pub fn schemas() -> Vec<(&'static str, Value)> {
                     "goal_sin": {"type": "number"}, "goal_cos": {"type": "number"}, "goal_dist": {"type": "number"}}
             }),
         ),
+    ]
+}
+
+/// `[x, y, z, w]` of a rotation by `angle` radians about axis 0, 1 or 2.
+fn axis_quat(axis: usize, angle: f64) -> [f64; 4] {
+    let mut q = [0.0, 0.0, 0.0, (angle / 2.0).cos()];
+    q[axis] = (angle / 2.0).sin();
+    q
+}
+
+/// The Hamilton product `a * b` (`[x, y, z, w]`): `b` applied first, in
+/// `a`'s frame.
+fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+    let [ax, ay, az, aw] = a;
+    let [bx, by, bz, bw] = b;
+    [
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
     ]
 }
 
@@ -109,10 +156,35 @@ fn rgba(c: [u8; 3]) -> Value {
     json!({"r": c[0] as f64 / 255.0, "g": c[1] as f64 / 255.0, "b": c[2] as f64 / 255.0, "a": 1.0})
 }
 
+/// What an episode's MCAP says about the episode: its metadata record and
+/// the instructions shown on `/instruction`.
+#[derive(Debug, Clone, Default)]
+pub struct EpisodeInfo {
+    /// `task_id`.
+    pub task_id: String,
+    /// Split folder.
+    pub split: String,
+    /// `scene.floor_plan`.
+    pub floor_plan: String,
+    /// ALFRED task type.
+    pub task_type: String,
+    /// The first annotation's goal statement (empty without annotations).
+    pub task_desc: String,
+    /// The first annotation's per-subgoal instructions, when it has one per
+    /// subgoal (else empty).
+    pub instructions: Vec<String>,
+    /// Each subgoal's planner action (`GotoLocation`, ...).
+    pub subgoal_types: Vec<String>,
+}
+
 /// What one step contributes to an episode's MCAP.
 pub struct StepFrames {
     /// Step index.
     pub t: usize,
+    /// The step's subgoal.
+    pub high_idx: usize,
+    /// Camera horizon in degrees (positive looks down).
+    pub horizon: f64,
     /// Agent position (x, y, z) and heading in degrees.
     pub pose: ([f64; 3], f64),
     /// Goal angle in degrees (right positive) and distance, on navigation steps.
@@ -126,6 +198,8 @@ pub struct EpisodeMcap {
     writer: mcap::Writer<BufWriter<std::fs::File>>,
     channels: BTreeMap<String, u16>,
     seq: u32,
+    info: EpisodeInfo,
+    last_subgoal: Option<usize>,
     path: std::path::PathBuf,
     tmp: std::path::PathBuf,
 }
@@ -138,8 +212,8 @@ fn mcap_err(path: &Path, e: mcap::McapError) -> IoError {
 }
 
 impl EpisodeMcap {
-    /// Creates the file and its schemas and channels.
-    pub fn create(path: &Path) -> Result<EpisodeMcap, IoError> {
+    /// Creates the file, its schemas and channels and the metadata record.
+    pub fn create(path: &Path, info: EpisodeInfo) -> Result<EpisodeMcap, IoError> {
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir).map_err(|e| IoError::file(dir, e))?;
         }
@@ -179,14 +253,39 @@ impl EpisodeMcap {
                 "foxglove.ImageAnnotations",
                 &mut writer,
             )?;
+            add(
+                format!("/view_{v}/calibration"),
+                "foxglove.CameraCalibration",
+                &mut writer,
+            )?;
         }
+        add(
+            "/instruction".into(),
+            "alfred_prep.Instruction",
+            &mut writer,
+        )?;
         add("/tf".into(), "foxglove.FrameTransform", &mut writer)?;
         add("/goal".into(), "foxglove.SceneUpdate", &mut writer)?;
         add("/goal_angle".into(), "alfred_prep.GoalAngle", &mut writer)?;
+        let metadata = mcap::records::Metadata {
+            name: "episode".into(),
+            metadata: BTreeMap::from([
+                ("task_id".to_string(), info.task_id.clone()),
+                ("split".to_string(), info.split.clone()),
+                ("floor_plan".to_string(), info.floor_plan.clone()),
+                ("task_type".to_string(), info.task_type.clone()),
+                ("task_desc".to_string(), info.task_desc.clone()),
+            ]),
+        };
+        writer
+            .write_metadata(&metadata)
+            .map_err(|e| mcap_err(&tmp, e))?;
         Ok(EpisodeMcap {
             writer,
             channels,
             seq: 0,
+            info,
+            last_subgoal: None,
             path: path.to_path_buf(),
             tmp,
         })
@@ -209,10 +308,25 @@ impl EpisodeMcap {
     /// Writes one step.
     pub fn write_step(&mut self, s: &StepFrames) -> Result<(), IoError> {
         let ts = stamp(s.t);
+        if self.last_subgoal != Some(s.high_idx) {
+            self.last_subgoal = Some(s.high_idx);
+            let text = |k: usize| self.info.instructions.get(k).cloned().unwrap_or_default();
+            let msg = json!({"t": s.t, "repeat_idx": 0, "high_idx": s.high_idx,
+                "subgoal_type": self.info.subgoal_types.get(s.high_idx).cloned().unwrap_or_default(),
+                "instruction": text(s.high_idx), "next_instruction": text(s.high_idx + 1)});
+            self.put("/instruction", s.t, &msg)?;
+        }
+        let (fx, c) = (crate::geometry::focal_px(), 150.0);
         for (v, (png, dets)) in s.views.iter().enumerate() {
             let img = json!({"timestamp": ts, "frame_id": format!("view_{v}"), "format": "png",
                 "data": base64::engine::general_purpose::STANDARD.encode(png)});
             self.put(&format!("/view_{v}/image"), s.t, &img)?;
+            let calibration = json!({"timestamp": ts, "frame_id": format!("view_{v}"),
+                "width": 300, "height": 300, "distortion_model": "plumb_bob", "D": [0.0, 0.0, 0.0, 0.0, 0.0],
+                "K": [fx, 0.0, c, 0.0, fx, c, 0.0, 0.0, 1.0],
+                "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                "P": [fx, 0.0, c, 0.0, 0.0, fx, c, 0.0, 0.0, 0.0, 1.0, 0.0]});
+            self.put(&format!("/view_{v}/calibration"), s.t, &calibration)?;
             let points: Vec<Value> = dets
                 .iter()
                 .map(|d| {
@@ -244,6 +358,25 @@ impl EpisodeMcap {
             &json!({"timestamp": ts, "parent_frame_id": "world", "child_frame_id": "agent",
             "translation": {"x": x, "y": z, "z": y}, "rotation": q}),
         )?;
+        // Each view's camera in the agent frame (x ahead, y left, z up):
+        // turned 45 degrees right per view, pitched down by the horizon, in
+        // the optical convention (z ahead, x right, y down).
+        for v in 0..s.views.len() {
+            let q = quat_mul(
+                quat_mul(
+                    axis_quat(2, -(45.0 * v as f64).to_radians()),
+                    axis_quat(1, s.horizon.to_radians()),
+                ),
+                [-0.5, 0.5, -0.5, 0.5],
+            );
+            self.put(
+                "/tf",
+                s.t,
+                &json!({"timestamp": ts, "parent_frame_id": "agent", "child_frame_id": format!("view_{v}"),
+                "translation": {"x": 0.0, "y": 0.0, "z": crate::geometry::CAMERA_Y_OFFSET},
+                "rotation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}}),
+            )?;
+        }
         let (entities, angle) = match s.goal {
             Some((rel, dist)) => {
                 let a = (-rel).to_radians();
@@ -251,7 +384,9 @@ impl EpisodeMcap {
                     "shaft_length": dist.max(0.1), "shaft_diameter": 0.04, "head_length": 0.15, "head_diameter": 0.1, "color": {"r": 0.9, "g": 0.1, "b": 0.1, "a": 1}});
                 (
                     vec![
-                        json!({"timestamp": ts, "frame_id": "agent", "id": "goal", "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": true, "arrows": [arrow]}),
+                        json!({"timestamp": ts, "frame_id": "agent", "id": "goal", "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": true,
+                            "metadata": [{"key": "goal_dist", "value": format!("{dist:.2}")}], "arrows": [arrow], "cubes": [], "spheres": [],
+                            "cylinders": [], "lines": [], "triangles": [], "texts": [], "models": []}),
                     ],
                     json!({"t": s.t, "is_nav": true, "rel_deg": rel, "goal_sin": rel.to_radians().sin(), "goal_cos": rel.to_radians().cos(), "goal_dist": dist}),
                 )

@@ -134,6 +134,8 @@ pub fn episode_views(
             });
             m.write_step(&crate::io::mcap::StepFrames {
                 t,
+                high_idx: a.high_idx,
+                horizon: pose.horizon as f64,
                 pose: ([pose.x(), ep.init_y, pose.z()], pose.rotation as f64),
                 goal,
                 views,
@@ -234,6 +236,28 @@ pub fn frames_names(all: &[EpisodeRef]) -> HashMap<&std::path::Path, String> {
         .collect()
 }
 
+/// What an episode's MCAP says about it (its metadata record and the
+/// instructions of its first annotation).
+fn mcap_info(r: &EpisodeRef, ep: &Episode) -> crate::io::mcap::EpisodeInfo {
+    let first = ep.annotations.first();
+    crate::io::mcap::EpisodeInfo {
+        task_id: ep.task_id.clone(),
+        split: r.split.clone(),
+        floor_plan: ep.floor_plan.clone(),
+        task_type: ep.task_type.clone(),
+        task_desc: first.map(|a| a.task_desc.clone()).unwrap_or_default(),
+        instructions: first
+            .filter(|a| a.high_descs.len() == ep.subgoals.len())
+            .map(|a| a.high_descs.clone())
+            .unwrap_or_default(),
+        subgoal_types: ep
+            .subgoals
+            .iter()
+            .map(|s| s.planner_action.clone())
+            .collect(),
+    }
+}
+
 fn work(
     r: &EpisodeRef,
     rel: &str,
@@ -277,10 +301,12 @@ fn work(
         }
     };
     let mut mcap = match staging_root {
-        Some(root) => match crate::io::mcap::EpisodeMcap::create(&root.join(rel)) {
-            Ok(m) => Some(m),
-            Err(e) => return Work::Io(e),
-        },
+        Some(root) => {
+            match crate::io::mcap::EpisodeMcap::create(&root.join(rel), mcap_info(r, &ep)) {
+                Ok(m) => Some(m),
+                Err(e) => return Work::Io(e),
+            }
+        }
         None => None,
     };
     let rows = match episode_views(&ep, cfg, scene, mcap.as_mut()) {
