@@ -257,39 +257,27 @@ fn outputs_never_land_on_inputs() {
     let in_layouts = layouts.join("out.png");
     let in_layouts = in_layouts.to_str().unwrap();
     let dotdot = format!("{ds}/valid_seen/../out");
+    let show = |out| {
+        let id = "trial_T20190906_190942_706186";
+        vec![
+            "show",
+            "--data",
+            ds,
+            "--layouts",
+            ls,
+            "--task-id",
+            id,
+            "--out",
+            out,
+        ]
+    };
     let cases: Vec<(Vec<&str>, &str)> = vec![
         (
             vec!["rollouts", "--data", ds, "--out", e],
             "is inside --data",
         ),
-        (
-            vec![
-                "show",
-                "--data",
-                ds,
-                "--layouts",
-                ls,
-                "--task-id",
-                "trial_T20190906_190942_706186",
-                "--out",
-                e,
-            ],
-            "is inside --data",
-        ),
-        (
-            vec![
-                "show",
-                "--data",
-                ds,
-                "--layouts",
-                ls,
-                "--task-id",
-                "trial_T20190906_190942_706186",
-                "--out",
-                in_layouts,
-            ],
-            "is inside --layouts",
-        ),
+        (show(e), "is inside --data"),
+        (show(in_layouts), "is inside --layouts"),
         (
             vec![
                 "calibrate",

@@ -109,10 +109,9 @@ fn output_bytes_do_not_depend_on_jobs_and_bad_layouts_are_reported() {
     assert!(pano.num_rows() > 0);
 }
 
-#[test]
-fn labels_gain_spatial_tokens_from_panoramas() {
-    let tmp = tempfile::tempdir().unwrap();
-    let out = tmp.path();
+/// Runs `panoramas` and then `labels --panoramas OUT/panoramas` into `out`;
+/// the panoramas folder.
+fn panoramas_then_labels(out: &std::path::Path) -> std::path::PathBuf {
     assert_eq!(panoramas(out, &[]).0, 0);
     let pano_dir = out.join("panoramas");
     let (code, _, err) = run(&[
@@ -124,6 +123,14 @@ fn labels_gain_spatial_tokens_from_panoramas() {
         pano_dir.to_str().unwrap(),
     ]);
     assert_eq!(code, 0, "{err}");
+    pano_dir
+}
+
+#[test]
+fn labels_gain_spatial_tokens_from_panoramas() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path();
+    let pano_dir = panoramas_then_labels(out);
     let steps = concat(&read_table(&out.join("steps")));
     assert_eq!(
         steps.schema().fields(),
@@ -190,17 +197,7 @@ fn examples_join_steps_subgoals_and_tokens_in_one_table() {
     use std::collections::HashMap;
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path();
-    assert_eq!(panoramas(out, &[]).0, 0);
-    let pano_dir = out.join("panoramas");
-    let (code, _, err) = run(&[
-        "labels",
-        "-q",
-        "--out",
-        out.to_str().unwrap(),
-        "--panoramas",
-        pano_dir.to_str().unwrap(),
-    ]);
-    assert_eq!(code, 0, "{err}");
+    let pano_dir = panoramas_then_labels(out);
     let steps = concat(&read_table(&out.join("steps")));
     let subgoals = concat(&read_table(&out.join("subgoals")));
     let ex = concat(&read_table(&out.join("examples")));
