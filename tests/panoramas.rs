@@ -197,7 +197,7 @@ fn examples_join_steps_subgoals_and_tokens_in_one_table() {
     use std::collections::HashMap;
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path();
-    let pano_dir = panoramas_then_labels(out);
+    panoramas_then_labels(out);
     let steps = concat(&read_table(&out.join("steps")));
     let subgoals = concat(&read_table(&out.join("subgoals")));
     let ex = concat(&read_table(&out.join("examples")));
