@@ -171,6 +171,12 @@ pub fn focal_px() -> f64 {
     (IMAGE_SIZE / 2.0) / (FOV_DEG / 2.0).to_radians().tan()
 }
 
+/// The camera of panorama view `view` (0..7, 45 degrees apart) at a pose.
+pub fn view_camera(pose: &Pose, y_agent: f64, view: u8) -> Camera {
+    let rot = (pose.rotation as f64 + 45.0 * view as f64) % 360.0;
+    Camera::new(pose.x(), y_agent, pose.z(), rot, pose.horizon as f64)
+}
+
 /// A camera looking out of an agent pose (SPEC section 2): position and
 /// the right, up and forward unit vectors.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -266,16 +266,11 @@ pub fn schema_json(table: &str, schema: &Schema) -> String {
     s
 }
 
-/// Every checked-in schema file: (file name, content), the rollout JSON
-/// Schema included.
+/// The checked-in schema file of every table: (file name, content). (The
+/// rollout JSON Schema, the other file under `schemas/`, is eval's.)
 pub fn schema_files() -> Vec<(String, String)> {
-    let mut files: Vec<(String, String)> = all_tables()
+    all_tables()
         .into_iter()
         .map(|(name, s)| (format!("{name}.schema.json"), schema_json(name, &s)))
-        .collect();
-    let mut rollout = serde_json::to_string_pretty(&crate::eval::rollout::json_schema())
-        .expect("JSON serialises");
-    rollout.push('\n');
-    files.push(("rollout.schema.json".into(), rollout));
-    files
+        .collect()
 }

@@ -248,7 +248,7 @@ fn examples_join_steps_subgoals_and_tokens_in_one_table() {
     // One row per (navigation step, annotation with subgoal rows).
     let expected: usize = anns.iter().map(|(task, a)| a.len() * nav_steps[task]).sum();
     assert_eq!(ex.num_rows(), expected);
-    let vocab = alfred_prep::render::classes::vocabulary();
+    let vocab = alfred_prep::scene::classes::vocabulary();
     let st_tokens = steps.column_by_name("tokens").unwrap().as_list::<i32>();
     let ex_vec = ex.column_by_name("token_vec").unwrap().as_list::<i32>();
     let ex_ids = ex

@@ -146,8 +146,9 @@ fn held_placed_and_sliced_objects_follow_the_expert() {
 fn the_slices_replace_the_apple_after_the_slice() {
     use alfred_prep::alfred::traj::{parse_full, Parsed};
     use alfred_prep::detect::{oracle::OracleDetector, Detector};
-    use alfred_prep::render::calibrate::view_camera;
-    use alfred_prep::render::{proxy::ProxyRenderer, sizes::SizeTable, Renderer};
+    use alfred_prep::geometry::view_camera;
+    use alfred_prep::render::{proxy::ProxyRenderer, Renderer};
+    use alfred_prep::scene::sizes::SizeTable;
     use alfred_prep::scene::state::EpisodeScene;
     use alfred_prep::scene::{assemble, FloorPlans};
 

@@ -12,7 +12,7 @@ use crate::pipeline::calibrate::{run as run_stage, CalibrateConfig};
 /// Every interaction action stores THOR's box of its target at a known pose,
 /// and the target's position is in its object id: pixel size x depth / f is
 /// a metric size. Writes the median per class as a size table (the committed
-/// one is src/render/sizes.json). With --report, measures the proxy's
+/// one is src/scene/sizes.json). With --report, measures the proxy's
 /// fidelity against THOR's boxes on a held-out split and prints it.
 #[derive(Debug, Args)]
 pub struct CalibrateArgs {

@@ -11,7 +11,7 @@ use crate::io::outdir::refuse_onto_inputs;
 use crate::pipeline::panoramas::{run as run_stage, PanoramasConfig, PanoramasSummary, Steps};
 use crate::pipeline::report::RunReport;
 use crate::render::proxy::ProxyRenderer;
-use crate::render::sizes::SizeTable;
+use crate::scene::sizes::SizeTable;
 
 /// Render an eight-view panorama (45 degrees apart) at every navigation
 /// step, detect the objects in every view and write OUT/panoramas/.

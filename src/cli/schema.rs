@@ -19,7 +19,12 @@ pub struct SchemaArgs {
 /// Runs `schema` and returns the exit code.
 pub fn run(args: SchemaArgs) -> anyhow::Result<u8> {
     let mut stale = Vec::new();
-    for (name, text) in crate::schema::schema_files() {
+    let mut rollout = serde_json::to_string_pretty(&crate::eval::rollout::json_schema())?;
+    rollout.push('\n');
+    let files = crate::schema::schema_files()
+        .into_iter()
+        .chain([("rollout.schema.json".to_string(), rollout)]);
+    for (name, text) in files {
         let path = args.out.join(&name);
         if args.check {
             if std::fs::read_to_string(&path).ok().as_deref() != Some(text.as_str()) {

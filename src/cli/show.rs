@@ -6,7 +6,7 @@ use anyhow::Context;
 use clap::Args;
 
 use crate::pipeline::show::{run as run_show, ShowConfig};
-use crate::render::sizes::SizeTable;
+use crate::scene::sizes::SizeTable;
 
 /// Draw the eight panorama views of one step side by side, with the oracle's
 /// boxes and class labels and a red arrow for the goal direction (PNG).

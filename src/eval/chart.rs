@@ -4,7 +4,7 @@
 
 use image::{Rgb, RgbImage};
 
-use crate::render::draw::{rect, text};
+use crate::io::draw::{rect, text};
 
 use super::report::SetAcc;
 
@@ -118,5 +118,5 @@ pub fn metrics_png(sets: &[(String, SetAcc)]) -> Vec<u8> {
             [120, 120, 120],
         );
     }
-    crate::render::draw::png_bytes(&img)
+    crate::io::draw::png_bytes(&img)
 }

@@ -1,9 +1,10 @@
 //! Files at the edges: Parquet shards, the manifest, staged output folders.
 
+pub mod draw;
 pub mod manifest;
-pub mod mcap;
 pub mod outdir;
 pub mod parquet;
+pub mod shard;
 
 use std::path::{Path, PathBuf};
 

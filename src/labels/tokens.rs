@@ -14,8 +14,8 @@ use arrow::datatypes::{Int16Type, Int32Type, Int8Type};
 
 use crate::detect::Detection;
 use crate::geometry::FOV_DEG;
+use crate::io::shard::Shard;
 use crate::io::IoError;
-use crate::pipeline::shard::Shard;
 
 /// One spatial token.
 #[derive(Debug, Clone, PartialEq)]
@@ -290,7 +290,7 @@ pub fn token_tensor_columns<'a>(rows: impl Iterator<Item = &'a [Token]> + Clone)
         Arc::new(Float32Array::from_iter_values(all().flat_map(|t| t.vec))),
         None,
     );
-    let vocab = crate::render::classes::vocabulary();
+    let vocab = crate::scene::classes::vocabulary();
     let ids = arrow::array::Int16Array::from_iter_values(all().map(|t| vocab.id(&t.class)));
     let views = Int8Array::from_iter_values(all().map(|t| t.view));
     vec![

@@ -9,13 +9,13 @@ use crate::alfred::traj::Episode;
 use crate::alfred::traj::Parsed;
 use crate::detect::oracle::OracleDetector;
 use crate::io::write_atomic;
-use crate::pipeline::labels::StageError;
-use crate::render::calibrate::{
+use crate::pipeline::fidelity::{
     fidelity_markdown, fidelity_samples, fit, fit_put_rules, fit_slice_rules, held_detections,
     refine, rule_samples, size_samples, ClassSamples, FidelitySample,
 };
+use crate::pipeline::labels::StageError;
 use crate::render::proxy::ProxyRenderer;
-use crate::render::sizes::SizeTable;
+use crate::scene::sizes::SizeTable;
 use crate::scene::{assemble, FloorPlans, Scene};
 
 /// A validated `calibrate` configuration.

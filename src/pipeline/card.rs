@@ -192,7 +192,7 @@ pub fn write(out: &Path) -> Result<(), IoError> {
         return Ok(());
     }
     let m = manifest::read(out).unwrap_or(Value::Null);
-    let vocab = crate::render::classes::vocabulary();
+    let vocab = crate::scene::classes::vocabulary();
     let mut table_json = serde_json::Map::new();
     for (name, _, info) in &tables {
         table_json.insert(

@@ -4,7 +4,9 @@
 pub mod calibrate;
 pub mod card;
 pub mod eval;
+pub mod fidelity;
 pub mod labels;
+pub mod mcap;
 pub mod panoramas;
 pub mod plan;
 pub mod progress;

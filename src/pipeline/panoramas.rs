@@ -18,16 +18,16 @@ use crate::alfred::source::{list_episodes, ordered_map, read_episode_full, Episo
 use crate::alfred::task::TaskFilter;
 use crate::alfred::traj::{Episode, Parsed, Reason, Rejection};
 use crate::detect::{Detection, Detector};
+use crate::geometry::view_camera;
 use crate::io::parquet::{OutputFile, ShardedWriter};
 use crate::io::{manifest, outdir::Staging, IoError};
 use crate::pipeline::labels::StageError;
 use crate::pipeline::progress;
 use crate::pipeline::report::RunReport;
 use crate::pipeline::shard::{self, Shard};
-use crate::render::calibrate::view_camera;
-use crate::render::sizes::SizeTable;
 use crate::render::Renderer;
 use crate::replay::replay;
+use crate::scene::sizes::SizeTable;
 use crate::scene::state::EpisodeScene;
 use crate::scene::{assemble, FloorPlans};
 use crate::schema;
@@ -95,7 +95,7 @@ pub fn episode_views(
     ep: &Episode,
     cfg: &PanoramasConfig,
     initial: crate::scene::Scene,
-    mut mcap: Option<&mut crate::io::mcap::EpisodeMcap>,
+    mut mcap: Option<&mut crate::pipeline::mcap::EpisodeMcap>,
 ) -> Result<Vec<ViewRow>, IoError> {
     let (poses, last) = replay(ep);
     let goals = crate::replay::goal_poses(ep, &poses, last);
@@ -117,7 +117,7 @@ pub fn episode_views(
             let detections = cfg.detector.detect(scene, &frame);
             if let (true, Some(buf)) = (rgb, &frame.rgb) {
                 let img = image::RgbImage::from_raw(300, 300, buf.clone()).expect("300 x 300 RGB");
-                views.push((crate::render::draw::png_bytes(&img), detections.clone()));
+                views.push((crate::io::draw::png_bytes(&img), detections.clone()));
             }
             rows.push(ViewRow {
                 t: t as i32,
@@ -132,7 +132,7 @@ pub fn episode_views(
                 let g = crate::replay::goal_angle(pose, &goals[a.high_idx]);
                 (g.rel_deg, g.dist)
             });
-            m.write_step(&crate::io::mcap::StepFrames {
+            m.write_step(&crate::pipeline::mcap::StepFrames {
                 t,
                 high_idx: a.high_idx,
                 horizon: pose.horizon as f64,
@@ -238,9 +238,9 @@ pub fn frames_names(all: &[EpisodeRef]) -> HashMap<&std::path::Path, String> {
 
 /// What an episode's MCAP says about it (its metadata record and the
 /// instructions of its first annotation).
-fn mcap_info(r: &EpisodeRef, ep: &Episode) -> crate::io::mcap::EpisodeInfo {
+fn mcap_info(r: &EpisodeRef, ep: &Episode) -> crate::pipeline::mcap::EpisodeInfo {
     let first = ep.annotations.first();
-    crate::io::mcap::EpisodeInfo {
+    crate::pipeline::mcap::EpisodeInfo {
         task_id: ep.task_id.clone(),
         split: r.split.clone(),
         floor_plan: ep.floor_plan.clone(),
@@ -302,7 +302,7 @@ fn work(
     };
     let mut mcap = match staging_root {
         Some(root) => {
-            match crate::io::mcap::EpisodeMcap::create(&root.join(rel), mcap_info(r, &ep)) {
+            match crate::pipeline::mcap::EpisodeMcap::create(&root.join(rel), mcap_info(r, &ep)) {
                 Ok(m) => Some(m),
                 Err(e) => return Work::Io(e),
             }

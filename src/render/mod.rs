@@ -1,11 +1,7 @@
 //! Renderers: the `Renderer` trait and its backends. The stages do not know
 //! which backend runs.
 
-pub mod calibrate;
-pub mod classes;
-pub mod draw;
 pub mod proxy;
-pub mod sizes;
 
 use crate::geometry::Camera;
 use crate::scene::Scene;

@@ -9,8 +9,10 @@ use crate::alfred::layout::Layout;
 use crate::alfred::object_id::{object_id, parse_object_id};
 use crate::alfred::traj::Episode;
 use crate::geometry::GRID;
-use crate::render::sizes::SizeTable;
+use crate::scene::sizes::SizeTable;
 
+pub mod classes;
+pub mod sizes;
 pub mod state;
 
 /// What an object is, for drawing and detection.

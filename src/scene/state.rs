@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 use super::{class_of, Kind, Scene, SceneObject};
 use crate::alfred::traj::{Episode, Interaction};
 use crate::geometry::{Action, Pose};
-use crate::render::sizes::SizeTable;
+use crate::scene::sizes::SizeTable;
 
 /// Where a put object lies on or in a receptacle of one class (fitted on
 /// train by `calibrate`, committed in the size table). THOR (2.1's
@@ -523,7 +523,7 @@ impl<'a> EpisodeScene<'a> {
 mod tests {
     use super::*;
     use crate::alfred::traj::{LowAction, Subgoal};
-    use crate::render::sizes::SizeTable;
+    use crate::scene::sizes::SizeTable;
 
     const COUNTER: &str = "CounterTop|+01.00|+00.90|+00.00";
     const BOWL: &str = "Bowl|-01.00|+00.90|+00.00";

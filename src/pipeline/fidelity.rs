@@ -11,10 +11,10 @@ use std::collections::{BTreeMap, HashSet};
 use crate::alfred::object_id::parse_object_id;
 use crate::alfred::traj::Episode;
 use crate::detect::{Detection, Detector};
-use crate::geometry::{Action, Camera, Pose};
-use crate::render::sizes::{median, SizeTable};
+use crate::geometry::{Action, Camera};
 use crate::render::Renderer;
 use crate::replay::replay;
+use crate::scene::sizes::{median, SizeTable};
 use crate::scene::state::{
     is_slice_id, place, slice_center, EpisodeScene, Height, Placed, PutContext, PutRule, SliceRule,
     Spot,
@@ -24,11 +24,7 @@ use crate::scene::{class_of, Scene};
 /// Version of the fitting method, recorded in the table.
 pub const FIT_VERSION: u32 = 3;
 
-/// The camera of view `view` (0..7, 45 degrees apart) at a pose.
-pub fn view_camera(pose: &Pose, y_agent: f64, view: u8) -> Camera {
-    let rot = (pose.rotation as f64 + 45.0 * view as f64) % 360.0;
-    Camera::new(pose.x(), y_agent, pose.z(), rot, pose.horizon as f64)
-}
+use crate::geometry::view_camera;
 
 /// The interaction target whose box ALFRED stores: the receptacle for
 /// PutObject, otherwise the object.

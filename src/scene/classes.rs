@@ -34,7 +34,7 @@ pub fn vocabulary() -> &'static Vocabulary {
     static V: OnceLock<Vocabulary> = OnceLock::new();
     V.get_or_init(|| {
         let mut v: Vocabulary =
-            serde_json::from_str(CLASSES_JSON).expect("src/render/classes.json is a vocabulary");
+            serde_json::from_str(CLASSES_JSON).expect("src/scene/classes.json is a vocabulary");
         v.ids = v
             .classes
             .iter()
@@ -67,7 +67,7 @@ mod tests {
 
     #[test]
     fn every_size_table_class_has_an_id() {
-        let t = crate::render::sizes::SizeTable::embedded();
+        let t = crate::scene::sizes::SizeTable::embedded();
         for c in t.classes.keys() {
             assert_ne!(vocabulary().id(c), 0, "{c}");
         }

@@ -17,8 +17,8 @@ use std::path::Path;
 use base64::Engine;
 use serde_json::{json, Value};
 
-use super::IoError;
 use crate::detect::Detection;
+use crate::io::IoError;
 
 /// Nanoseconds between steps (ALFRED's 5 fps).
 pub const STEP_NS: u64 = 200_000_000;

@@ -1,6 +1,6 @@
 //! Box sizes per object class for the proxy renderer, fitted from ALFRED's
 //! own interaction boxes (`alfred-prep calibrate`) and shipped as a
-//! versioned table (`src/render/sizes.json`).
+//! versioned table (`src/scene/sizes.json`).
 
 use std::collections::BTreeMap;
 
@@ -40,7 +40,7 @@ pub struct SizeTable {
 impl SizeTable {
     /// The committed table.
     pub fn embedded() -> SizeTable {
-        serde_json::from_str(DEFAULT_TABLE).expect("src/render/sizes.json is a valid size table")
+        serde_json::from_str(DEFAULT_TABLE).expect("src/scene/sizes.json is a valid size table")
     }
 
     /// A table with no classes, offsets or rules (sizes all `default`).

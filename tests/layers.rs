@@ -1,0 +1,148 @@
+//! The module layers (README "Code map"): every `crate::` path in `src/`
+//! goes from a top-level module to one in a lower layer, never up or
+//! sideways, so the top-level modules form an acyclic graph and each file's
+//! layer is known.
+//!
+//! One upward edge is still there and listed below: `pipeline` parses the
+//! stages of a pipeline file with the command line's clap structs
+//! (`pipeline/runner.rs`). The stage registry of the house issue removes
+//! it; a new upward edge fails this test.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+
+/// Bottom first. Modules of one layer may not use each other.
+const LAYERS: &[&[&str]] = &[
+    &["geometry", "io"],
+    &["alfred", "schema"],
+    &["replay", "nav", "scene"],
+    &["render"],
+    &["detect"],
+    &["labels", "eval"],
+    &["pipeline"],
+    &["cli"],
+];
+
+/// Edges that go up a layer today, each with the reason it is still there.
+const KNOWN_UPWARD: &[(&str, &str, &str)] = &[(
+    "pipeline",
+    "cli",
+    "the runner parses pipeline stages with the CLI's clap structs (to go with the stage registry)",
+)];
+
+fn layer_of(m: &str) -> usize {
+    LAYERS
+        .iter()
+        .position(|l| l.contains(&m))
+        .unwrap_or_else(|| panic!("module {m} is in no layer: add it to LAYERS"))
+}
+
+fn rust_files(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
+    for e in std::fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_dir() {
+            rust_files(&p, out);
+        } else if p.extension().is_some_and(|x| x == "rs") {
+            out.push(p);
+        }
+    }
+}
+
+/// (from module, to module) -> the first file that makes the edge.
+fn edges(src: &Path) -> BTreeMap<(String, String), String> {
+    let mut files = Vec::new();
+    rust_files(src, &mut files);
+    files.sort();
+    let mut out = BTreeMap::new();
+    for f in files {
+        let rel = f.strip_prefix(src).unwrap();
+        let first = rel
+            .components()
+            .next()
+            .unwrap()
+            .as_os_str()
+            .to_string_lossy();
+        let from = first.trim_end_matches(".rs").to_string();
+        if from == "lib" || from == "main" {
+            continue;
+        }
+        let text = std::fs::read_to_string(&f).unwrap();
+        let mut targets = BTreeSet::new();
+        for (i, _) in text.match_indices("crate::") {
+            let rest = &text[i + "crate::".len()..];
+            if let Some(group) = rest.strip_prefix('{') {
+                // `crate::{a::b, c}`: the first segment of each item.
+                let end = group.find('}').unwrap_or(group.len());
+                for item in group[..end].split(',') {
+                    let name: String = item
+                        .trim()
+                        .chars()
+                        .take_while(|c| c.is_alphanumeric() || *c == '_')
+                        .collect();
+                    targets.insert(name);
+                }
+            } else {
+                let name: String = rest
+                    .chars()
+                    .take_while(|c| c.is_alphanumeric() || *c == '_')
+                    .collect();
+                targets.insert(name);
+            }
+        }
+        for to in targets {
+            if to.is_empty() || to == from {
+                continue;
+            }
+            out.entry((from.clone(), to))
+                .or_insert_with(|| rel.display().to_string());
+        }
+    }
+    out
+}
+
+#[test]
+fn every_crate_path_goes_down_a_layer() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut bad = Vec::new();
+    let mut known_seen = BTreeSet::new();
+    for ((from, to), file) in edges(&src) {
+        if layer_of(&to) < layer_of(&from) {
+            continue;
+        }
+        if KNOWN_UPWARD.iter().any(|(f, t, _)| *f == from && *t == to) {
+            known_seen.insert((from, to));
+            continue;
+        }
+        bad.push(format!(
+            "{file}: {from} (layer {}) uses {to} (layer {})",
+            layer_of(&from),
+            layer_of(&to)
+        ));
+    }
+    assert!(
+        bad.is_empty(),
+        "edges that do not go down a layer:\n{}",
+        bad.join("\n")
+    );
+    // A known edge that is gone must leave the list too.
+    for (f, t, why) in KNOWN_UPWARD {
+        assert!(
+            known_seen.contains(&(f.to_string(), t.to_string())),
+            "{f} -> {t} ({why}) is gone: remove it from KNOWN_UPWARD"
+        );
+    }
+}
+
+#[test]
+fn every_top_level_module_has_a_layer() {
+    let lib =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("src/lib.rs")).unwrap();
+    for line in lib.lines() {
+        if let Some(m) = line
+            .strip_prefix("pub mod ")
+            .and_then(|l| l.strip_suffix(';'))
+        {
+            layer_of(m);
+        }
+    }
+}
