@@ -7,7 +7,6 @@
 //! `pipeline` runs stages, `cli` maps flags to stage configs.
 
 pub mod alfred;
-pub mod cli;
 pub mod detect;
 pub mod eval;
 pub mod geometry;

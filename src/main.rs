@@ -1,3 +1,5 @@
+mod cli;
+
 fn main() -> std::process::ExitCode {
-    alfred_prep::cli::main()
+    cli::main()
 }

@@ -3,10 +3,9 @@
 //! sideways, so the top-level modules form an acyclic graph and each file's
 //! layer is known.
 //!
-//! One upward edge is still there and listed below: `pipeline` parses the
-//! stages of a pipeline file with the command line's clap structs
-//! (`pipeline/runner.rs`). The stage registry of the house issue removes
-//! it; a new upward edge fails this test.
+//! `cli` is the binary's own module (src/main.rs): no library module can
+//! name it; the stage commands' flags live in `pipeline::args`, which the
+//! command line and the pipeline runner both parse.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -22,13 +21,6 @@ const LAYERS: &[&[&str]] = &[
     &["pipeline"],
     &["cli"],
 ];
-
-/// Edges that go up a layer today, each with the reason it is still there.
-const KNOWN_UPWARD: &[(&str, &str, &str)] = &[(
-    "pipeline",
-    "cli",
-    "the runner parses pipeline stages with the CLI's clap structs (to go with the stage registry)",
-)];
 
 fn layer_of(m: &str) -> usize {
     LAYERS
@@ -104,13 +96,8 @@ fn edges(src: &Path) -> BTreeMap<(String, String), String> {
 fn every_crate_path_goes_down_a_layer() {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
     let mut bad = Vec::new();
-    let mut known_seen = BTreeSet::new();
     for ((from, to), file) in edges(&src) {
         if layer_of(&to) < layer_of(&from) {
-            continue;
-        }
-        if KNOWN_UPWARD.iter().any(|(f, t, _)| *f == from && *t == to) {
-            known_seen.insert((from, to));
             continue;
         }
         bad.push(format!(
@@ -124,13 +111,19 @@ fn every_crate_path_goes_down_a_layer() {
         "edges that do not go down a layer:\n{}",
         bad.join("\n")
     );
-    // A known edge that is gone must leave the list too.
-    for (f, t, why) in KNOWN_UPWARD {
-        assert!(
-            known_seen.contains(&(f.to_string(), t.to_string())),
-            "{f} -> {t} ({why}) is gone: remove it from KNOWN_UPWARD"
-        );
-    }
+}
+
+#[test]
+fn the_library_never_names_the_command_line() {
+    let lib =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("src/lib.rs")).unwrap();
+    assert!(
+        !lib.contains("mod cli"),
+        "cli belongs to the binary (src/main.rs)"
+    );
+    let main =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("src/main.rs")).unwrap();
+    assert!(main.contains("mod cli;"));
 }
 
 #[test]

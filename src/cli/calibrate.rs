@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
-use crate::pipeline::calibrate::{run as run_stage, CalibrateConfig};
+use alfred_prep::pipeline::calibrate::{run as run_stage, CalibrateConfig};
 
 /// Fit the proxy renderer's box sizes from ALFRED's interaction boxes.
 ///
@@ -44,7 +44,7 @@ pub struct CalibrateArgs {
     #[arg(long, default_value_t = 3)]
     refine: usize,
     /// Worker threads [default: all cores].
-    #[arg(long, value_parser = super::parse_jobs)]
+    #[arg(long, value_parser = alfred_prep::pipeline::args::parse_jobs)]
     jobs: Option<usize>,
 }
 
@@ -60,19 +60,22 @@ pub fn run(a: CalibrateArgs) -> anyhow::Result<u8> {
         ("--samples-out", a.samples_out.as_ref()),
     ] {
         if let Some(out) = out {
-            crate::io::outdir::refuse_onto_inputs(flag, out, &inputs)?;
+            alfred_prep::io::outdir::refuse_onto_inputs(flag, out, &inputs)?;
         }
     }
     let cfg = CalibrateConfig {
         data: a.data,
         layouts: a.layouts,
-        fit_splits: super::comma_list(&a.fit_splits),
+        fit_splits: alfred_prep::pipeline::args::comma_list(&a.fit_splits),
         out: a.out,
         report_split: a.report,
         report_out: a.report_out,
         samples_out: a.samples_out,
         refine: a.refine,
-        jobs: a.jobs.unwrap_or_else(super::default_jobs).max(1),
+        jobs: a
+            .jobs
+            .unwrap_or_else(alfred_prep::pipeline::args::default_jobs)
+            .max(1),
     };
     let (table, report) = run_stage(&cfg).context("calibrate")?;
     eprintln!(

@@ -1,5 +1,7 @@
-//! Command-line arguments: one clap struct per subcommand, turned into a
-//! validated stage config. Stage code never sees clap types.
+//! The command line (the binary's own module: the library never names
+//! it): the subcommands, their exit codes, and the commands that are not
+//! pipeline stages (`calibrate`, `run`, `schema`). The stage commands'
+//! flags are `alfred_prep::pipeline::args`.
 
 pub mod calibrate;
 pub mod eval;
@@ -8,6 +10,8 @@ pub mod panoramas;
 pub mod run;
 pub mod schema;
 pub mod show;
+
+use alfred_prep::pipeline::args;
 
 use std::process::ExitCode;
 
@@ -26,20 +30,20 @@ pub struct Cli {
     command: Command,
     /// Largest input file read (a traj_data.json, a rollout line), in MB;
     /// larger ones are rejected as too_large without being read whole.
-    #[arg(long, global = true, value_name = "MB", default_value_t = crate::alfred::source::DEFAULT_MAX_FILE_MB,
+    #[arg(long, global = true, value_name = "MB", default_value_t = alfred_prep::alfred::source::DEFAULT_MAX_FILE_MB,
           value_parser = clap::value_parser!(u64).range(1..=1 << 20))]
     max_file_mb: u64,
 }
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    Labels(labels::LabelsArgs),
-    Panoramas(panoramas::PanoramasArgs),
+    Labels(args::labels::LabelsArgs),
+    Panoramas(args::panoramas::PanoramasArgs),
     Calibrate(calibrate::CalibrateArgs),
-    Eval(eval::EvalArgs),
-    Rollouts(eval::RolloutsArgs),
+    Eval(args::eval::EvalArgs),
+    Rollouts(args::eval::RolloutsArgs),
     Run(run::RunArgs),
-    Show(show::ShowArgs),
+    Show(args::show::ShowArgs),
     Schema(schema::SchemaArgs),
 }
 
@@ -53,7 +57,7 @@ pub fn main() -> ExitCode {
             return ExitCode::from(code);
         }
     };
-    crate::alfred::source::set_max_file_bytes(cli.max_file_mb << 20);
+    alfred_prep::alfred::source::set_max_file_bytes(cli.max_file_mb << 20);
     let result = match cli.command {
         Command::Labels(a) => labels::run(a),
         Command::Panoramas(a) => panoramas::run(a),
@@ -68,38 +72,7 @@ pub fn main() -> ExitCode {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
             eprintln!("alfred-prep: error: {e:#}");
-            ExitCode::from(crate::pipeline::report::EXIT_FAILURE)
+            ExitCode::from(alfred_prep::pipeline::report::EXIT_FAILURE)
         }
     }
-}
-
-/// Parses a comma-separated list.
-pub fn comma_list(s: &str) -> Vec<String> {
-    s.split(',')
-        .map(str::trim)
-        .filter(|s| !s.is_empty())
-        .map(String::from)
-        .collect()
-}
-
-/// Most worker threads a command starts.
-pub const MAX_JOBS: usize = 256;
-
-/// Parses `--jobs`: 1 to [`MAX_JOBS`] (a typo like 100000 would otherwise
-/// start that many threads).
-pub fn parse_jobs(s: &str) -> Result<usize, String> {
-    let n: usize = s
-        .parse()
-        .map_err(|_| format!("{s:?} is not a whole number"))?;
-    if n == 0 || n > MAX_JOBS {
-        return Err(format!("must be 1 to {MAX_JOBS}, got {n}"));
-    }
-    Ok(n)
-}
-
-/// The default `--jobs`: every core.
-pub fn default_jobs() -> usize {
-    std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1)
 }

@@ -4,8 +4,8 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use crate::pipeline::runner::{run as run_pipeline, summary_table, Mode, RunOptions};
-use crate::pipeline::shard::Shard;
+use alfred_prep::pipeline::runner::{run as run_pipeline, summary_table, Mode, RunOptions};
+use alfred_prep::pipeline::shard::Shard;
 
 /// Run a pipeline file (pipelines/*.toml): its stages in order, resumable, shardable.
 ///
@@ -42,14 +42,14 @@ pub struct RunArgs {
     #[arg(long = "set", value_name = "NAME=VALUE", value_parser = parse_set)]
     sets: Vec<(String, String)>,
     /// Run shard I of N (0-based) of the episode stages.
-    #[arg(long, value_parser = super::labels::parse_shard, conflicts_with = "merge")]
+    #[arg(long, value_parser = alfred_prep::pipeline::args::labels::parse_shard, conflicts_with = "merge")]
     shard: Option<Shard>,
     /// Merge N completed shards, then run the whole-dataset stages.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..100_000))]
     merge: Option<u64>,
     /// Worker threads for every stage [default: all cores]. The output bytes
     /// do not depend on it.
-    #[arg(long, value_parser = super::parse_jobs)]
+    #[arg(long, value_parser = alfred_prep::pipeline::args::parse_jobs)]
     jobs: Option<usize>,
     /// Redo every stage even when its record says it is up to date.
     #[arg(long)]

@@ -19,9 +19,9 @@ pub struct SchemaArgs {
 /// Runs `schema` and returns the exit code.
 pub fn run(args: SchemaArgs) -> anyhow::Result<u8> {
     let mut stale = Vec::new();
-    let mut rollout = serde_json::to_string_pretty(&crate::eval::rollout::json_schema())?;
+    let mut rollout = serde_json::to_string_pretty(&alfred_prep::eval::rollout::json_schema())?;
     rollout.push('\n');
-    let files = crate::schema::schema_files()
+    let files = alfred_prep::schema::schema_files()
         .into_iter()
         .chain([("rollout.schema.json".to_string(), rollout)]);
     for (name, text) in files {
@@ -31,7 +31,7 @@ pub fn run(args: SchemaArgs) -> anyhow::Result<u8> {
                 stale.push(path.display().to_string());
             }
         } else {
-            crate::io::write_atomic(&path, text.as_bytes())?;
+            alfred_prep::io::write_atomic(&path, text.as_bytes())?;
             eprintln!("wrote {}", path.display());
         }
     }

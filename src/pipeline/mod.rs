@@ -1,6 +1,7 @@
 //! Stage runners: each turns a validated config into outputs under `OUT`
 //! and a run report.
 
+pub mod args;
 pub mod calibrate;
 pub mod card;
 pub mod eval;

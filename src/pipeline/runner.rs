@@ -17,9 +17,9 @@ use anyhow::{anyhow, bail, Context};
 use clap::{Args, FromArgMatches};
 use serde_json::{json, Value};
 
-use crate::cli;
 use crate::io::outdir::{refuse_link, STATE_DIR};
 use crate::io::{manifest, write_atomic_in};
+use crate::pipeline::args as cli;
 use crate::pipeline::plan::{Kind, Pipeline, StageSpec};
 use crate::pipeline::report::{EXIT_FAILURE, EXIT_OK};
 use crate::pipeline::shard::Shard;
