@@ -4,7 +4,7 @@
 //!
 //! Data flow: `alfred` reads episodes, `replay` replays expert trajectories,
 //! `labels` turns them into rows, `io` writes Parquet and the manifest,
-//! `pipeline` runs stages, `cli` maps flags to stage configs.
+//! `pipeline` runs stages; the binary's `cli` maps flags to stage configs.
 
 pub mod alfred;
 pub mod detect;
