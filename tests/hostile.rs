@@ -555,3 +555,33 @@ fn a_readme_of_the_users_is_never_replaced_by_the_dataset_card() {
     assert_eq!(labels(&fixture_data(), out.path(), &[]).0, 0);
     assert_eq!(std::fs::read(out.path().join("README.md")).unwrap(), card);
 }
+
+#[test]
+fn labels_without_panoramas_empty_the_examples_of_an_earlier_run() {
+    let out = tempfile::tempdir().unwrap();
+    let o = out.path().to_str().unwrap();
+    let (code, _, err) = run(&["panoramas", "-q", "--out", o]);
+    assert_eq!(code, 0, "{err}");
+    let pano = out.path().join("panoramas");
+    let (code, err) = labels(
+        &fixture_data(),
+        out.path(),
+        &["--panoramas", pano.to_str().unwrap()],
+    );
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(shards(&out.path().join("examples")).len(), 1);
+    let (code, err) = labels(&fixture_data(), out.path(), &[]);
+    assert_eq!(code, 0, "{err}");
+    assert!(shards(&out.path().join("examples")).is_empty());
+    let info = std::fs::read_to_string(out.path().join("info.json")).unwrap();
+    assert!(!info.contains("\"examples\""), "{info}");
+    // A folder of the user's named examples is not touched.
+    let out = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(out.path().join("examples")).unwrap();
+    std::fs::write(out.path().join("examples/mine.py"), b"x").unwrap();
+    assert_eq!(labels(&fixture_data(), out.path(), &[]).0, 0);
+    assert_eq!(
+        std::fs::read(out.path().join("examples/mine.py")).unwrap(),
+        b"x"
+    );
+}

@@ -235,6 +235,14 @@ fn listed_in_manifest(out: &Path, table: &str) -> bool {
     })
 }
 
+/// Whether `OUT/<table>/` is a folder alfred-prep wrote (its marker, or an
+/// earlier manifest listing files in it).
+pub fn owns_table(out: &Path, table: &str) -> bool {
+    let dest = out.join(table);
+    std::fs::symlink_metadata(&dest).is_ok_and(|m| m.is_dir())
+        && (owned_marker(out, table).exists() || listed_in_manifest(out, table))
+}
+
 /// Claims `OUT/<table>/` for this stage's commit: a table folder that does
 /// not exist yet, or that alfred-prep wrote (its marker, or an earlier
 /// manifest listing files in it). Anything else there, a symbolic link

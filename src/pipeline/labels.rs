@@ -224,7 +224,14 @@ pub fn run(cfg: &LabelsConfig) -> Result<LabelsSummary, StageError> {
         ),
         None => None,
     };
-    let tables = if panoramas.is_some() {
+    // Without panoramas there are no examples: an `examples/` an earlier run
+    // with them wrote is emptied (it would no longer match `steps`).
+    let stale_examples = panoramas.is_none() && crate::io::outdir::owns_table(&cfg.out, "examples");
+    if stale_examples {
+        let dir = staging.table_dir("examples");
+        std::fs::create_dir_all(&dir).map_err(|e| IoError::file(&dir, e))?;
+    }
+    let tables = if panoramas.is_some() || stale_examples {
         &TABLES[..]
     } else {
         &TABLES[..3]
