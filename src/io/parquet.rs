@@ -23,6 +23,11 @@ pub const SCHEMA_VERSION_KEY: &str = "schema_version";
 /// Rows after which a row group is closed at the next episode boundary.
 pub const ROW_GROUP_ROWS: usize = 10_000;
 
+/// Buffered bytes after which a row group is closed at the next episode
+/// boundary too: rows with token lists are large, and the writer holds a
+/// row group's encoded pages in memory until it closes.
+pub const ROW_GROUP_BYTES: usize = 16 << 20;
+
 /// A finished output file: path relative to the output root, rows, sha256.
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
 pub struct OutputFile {
@@ -180,7 +185,9 @@ impl ShardedWriter {
         if batch.num_rows() > 0 {
             writer.write(batch).map_err(|e| IoError::parquet(path, e))?;
             *rows += batch.num_rows() as u64;
-            if writer.in_progress_rows() >= ROW_GROUP_ROWS {
+            if writer.in_progress_rows() >= ROW_GROUP_ROWS
+                || writer.memory_size() >= ROW_GROUP_BYTES
+            {
                 writer.flush().map_err(|e| IoError::parquet(path, e))?;
             }
         }
