@@ -7,6 +7,18 @@
 //! time and validates skipped values without building them, so the whole
 //! file is still checked against the JSON grammar (RFC 8259), including a
 //! nesting limit of [`MAX_DEPTH`]. The input must already be valid UTF-8.
+//!
+//! Does it earn its place? Measured on the whole json_2.1.0 (7,726 files,
+//! 1.34 GB in memory, one thread, best of 5, release; `cargo run --release
+//! --example parse_phases -- DATA_ROOT`): `traj::parse` (this reader plus
+//! the labels stage's validation) 1.08-1.10 s; serde_json derive into the
+//! same fields (borrowed strings, `IgnoredAny` for the rest, no validation)
+//! 1.15-1.16 s (1.05-1.06x); sonic-rs derive 1.33 s (1.21-1.23x). serde_json
+//! is within 15%, so by the house issue's rule the reader should give way to
+//! it; what serde does not give by itself, and a replacement must keep:
+//! `1e400` is `bad_coordinate` (serde_json rejects it as invalid JSON), a
+//! missing or mistyped field is named with its path (`bad_field`), and the
+//! error kinds of SPEC 1 stay distinct. Not yet done.
 
 use std::borrow::Cow;
 
