@@ -585,3 +585,25 @@ fn labels_without_panoramas_empty_the_examples_of_an_earlier_run() {
         b"x"
     );
 }
+
+#[test]
+fn a_damaged_table_beside_the_outputs_keeps_the_old_card_and_the_run_goes_on() {
+    let out = tempfile::tempdir().unwrap();
+    assert_eq!(labels(&fixture_data(), out.path(), &[]).0, 0);
+    let card = std::fs::read(out.path().join("README.md")).unwrap();
+    // An earlier panoramas table, damaged since (it is ours: its marker).
+    std::fs::create_dir_all(out.path().join("panoramas")).unwrap();
+    std::fs::write(
+        out.path().join("panoramas/part-00000-of-00001.parquet"),
+        b"not parquet",
+    )
+    .unwrap();
+    let (code, err) = labels(&fixture_data(), out.path(), &[]);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("the dataset card was not rewritten"), "{err}");
+    assert!(
+        err.contains("panoramas/part-00000-of-00001.parquet"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(out.path().join("README.md")).unwrap(), card);
+}

@@ -168,6 +168,15 @@ fn how_made(m: &Value, stage: &str) -> Option<Value> {
     Some(Value::Object(keep))
 }
 
+/// [`write`], with a failure (a table file there that cannot be read) said
+/// on stderr instead of failing the stage whose tables are already in
+/// place: the card is then not rewritten.
+pub fn refresh(out: &Path) {
+    if let Err(e) = write(out) {
+        eprintln!("alfred-prep: the dataset card was not rewritten: {e}");
+    }
+}
+
 /// Writes (or rewrites) the card of `out` from the tables there. Where a
 /// `README.md` or `info.json` that alfred-prep did not write is in the way,
 /// says so on stderr and leaves it (the card is not written).

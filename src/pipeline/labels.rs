@@ -353,7 +353,7 @@ pub fn run(cfg: &LabelsConfig) -> Result<LabelsSummary, StageError> {
     });
     if cfg.shard.is_none() {
         manifest::update_stage(&cfg.out, "labels", entry.clone())?;
-        crate::pipeline::card::write(&cfg.out)?;
+        crate::pipeline::card::refresh(&cfg.out);
     }
     Ok(LabelsSummary {
         report,

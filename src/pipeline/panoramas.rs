@@ -460,7 +460,7 @@ pub fn run(cfg: &PanoramasConfig) -> Result<PanoramasSummary, StageError> {
     });
     if cfg.shard.is_none() {
         manifest::update_stage(&cfg.out, "panoramas", entry.clone())?;
-        crate::pipeline::card::write(&cfg.out)?;
+        crate::pipeline::card::refresh(&cfg.out);
     }
     Ok(PanoramasSummary {
         report,
