@@ -14,9 +14,12 @@ use crate::pipeline::shard::Shard;
 /// Writes OUT/steps (one row per expert low action, with the pose before it
 /// and the goal angle of navigation steps), OUT/subgoals (one row per
 /// annotation and subgoal: the granular instruction examples), OUT/episodes
-/// (one row per episode read, with its status) as zstd Parquet shards, and
-/// the stage's entry in OUT/manifest.json. Bad episodes are skipped, listed
-/// on stderr and in the manifest, and make the exit code 3.
+/// (one row per episode read, with its status) as zstd Parquet shards, with
+/// --panoramas also OUT/examples (one row per navigation step and
+/// annotation: L_k, L_k+1, goal angle, token tensors: the table to train
+/// on), the dataset card (OUT/README.md, OUT/info.json) and the stage's
+/// entry in OUT/manifest.json. Bad episodes are skipped, listed on stderr
+/// and in the manifest, and make the exit code 3.
 #[derive(Debug, Args)]
 pub struct LabelsArgs {
     /// json_2.1.0 root: split folders (train, valid_seen, ...) below it.
@@ -40,7 +43,8 @@ pub struct LabelsArgs {
     #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(1..))]
     episodes_per_shard: u64,
     /// The `OUT/panoramas` folder of a `panoramas` run: adds the spatial
-    /// `tokens` column to steps (empty on non-navigation steps).
+    /// tokens to steps (`tokens`, `token_vec`, `token_class_id`,
+    /// `token_view`; empty on non-navigation steps) and writes `examples`.
     #[arg(long)]
     panoramas: Option<PathBuf>,
     /// Process shard I of N (0-based) of the episodes: a contiguous 1/N of
