@@ -134,25 +134,32 @@ pub fn refuse_link(path: &Path) -> Result<(), IoError> {
     }
 }
 
+/// Lexically normalised absolute path (`a/./b/../c` -> `a/c`), without
+/// touching the file system (outputs may not exist yet).
+pub fn normalize(base: &Path, p: &Path) -> PathBuf {
+    let joined = if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        base.join(p)
+    };
+    let mut out = PathBuf::new();
+    for c in joined.components() {
+        match c {
+            std::path::Component::CurDir => {}
+            std::path::Component::ParentDir => {
+                out.pop();
+            }
+            other => out.push(other.as_os_str()),
+        }
+    }
+    out
+}
+
 /// `path` made absolute and with symbolic links resolved as far as it
 /// exists (the rest appended, `.` and `..` applied), so two spellings of
 /// one place compare equal.
 fn resolved(path: &Path) -> PathBuf {
-    let abs = if path.is_absolute() {
-        path.to_path_buf()
-    } else {
-        std::env::current_dir().unwrap_or_default().join(path)
-    };
-    let mut clean = PathBuf::new();
-    for c in abs.components() {
-        match c {
-            std::path::Component::CurDir => {}
-            std::path::Component::ParentDir => {
-                clean.pop();
-            }
-            other => clean.push(other),
-        }
-    }
+    let clean = normalize(&std::env::current_dir().unwrap_or_default(), path);
     let mut rest = Vec::new();
     let mut head = clean.as_path();
     loop {

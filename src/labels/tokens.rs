@@ -239,13 +239,7 @@ pub fn tokens_column(rows: &[Vec<Token>]) -> ArrayRef {
     let f = |get: fn(&Token) -> f32| {
         Arc::new(Float32Array::from_iter_values(all.iter().map(|t| get(t)))) as ArrayRef
     };
-    let vec_values = Float32Array::from_iter_values(all.iter().flat_map(|t| t.vec));
-    let vec_field = Arc::new(arrow::datatypes::Field::new(
-        "item",
-        arrow::datatypes::DataType::Float32,
-        false,
-    ));
-    let vecs = FixedSizeListArray::new(vec_field, 5, Arc::new(vec_values), None);
+    let vecs = vec_array(all.iter().copied());
     let children: Vec<ArrayRef> = vec![
         Arc::new(StringArray::from_iter_values(
             all.iter().map(|t| t.class.as_str()),
@@ -268,6 +262,17 @@ pub fn tokens_column(rows: &[Vec<Token>]) -> ArrayRef {
     ))
 }
 
+/// The tokens' 5-vectors as one fixed-size-list array.
+fn vec_array<'a>(tokens: impl Iterator<Item = &'a Token>) -> FixedSizeListArray {
+    let item = Arc::new(arrow::datatypes::Field::new(
+        "item",
+        arrow::datatypes::DataType::Float32,
+        false,
+    ));
+    let values = Float32Array::from_iter_values(tokens.flat_map(|t| t.vec));
+    FixedSizeListArray::new(item, 5, Arc::new(values), None)
+}
+
 /// The tensor-friendly twins of [`tokens_column`]: `token_vec`
 /// (list of 5-vectors), `token_class_id` (list of vocabulary ids) and
 /// `token_view` (list of view indices), in [`crate::schema::token_tensor_fields`]'s order.
@@ -279,17 +284,7 @@ pub fn token_tensor_columns<'a>(rows: impl Iterator<Item = &'a [Token]> + Clone)
     };
     let offsets = || OffsetBuffer::from_lengths(rows.clone().map(<[Token]>::len));
     let all = || rows.clone().flatten();
-    let vec_field = Arc::new(arrow::datatypes::Field::new(
-        "item",
-        arrow::datatypes::DataType::Float32,
-        false,
-    ));
-    let vecs = FixedSizeListArray::new(
-        vec_field,
-        5,
-        Arc::new(Float32Array::from_iter_values(all().flat_map(|t| t.vec))),
-        None,
-    );
+    let vecs = vec_array(all());
     let vocab = crate::scene::classes::vocabulary();
     let ids = arrow::array::Int16Array::from_iter_values(all().map(|t| vocab.id(&t.class)));
     let views = Int8Array::from_iter_values(all().map(|t| t.view));

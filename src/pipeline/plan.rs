@@ -22,7 +22,7 @@
 //! directory.
 
 use std::collections::BTreeMap;
-use std::path::{Component, Path, PathBuf};
+use std::path::{Path, PathBuf};
 
 /// The stage commands a pipeline can run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -220,26 +220,7 @@ struct Var {
     base: PathBuf,
 }
 
-/// Lexically normalised absolute path (`a/./b/../c` -> `a/c`), without
-/// touching the file system (outputs may not exist yet).
-pub fn normalize(base: &Path, p: &Path) -> PathBuf {
-    let joined = if p.is_absolute() {
-        p.to_path_buf()
-    } else {
-        base.join(p)
-    };
-    let mut out = PathBuf::new();
-    for c in joined.components() {
-        match c {
-            Component::CurDir => {}
-            Component::ParentDir => {
-                out.pop();
-            }
-            other => out.push(other.as_os_str()),
-        }
-    }
-    out
-}
+pub use crate::io::outdir::normalize;
 
 /// Substitutes `${name}` in `s`; returns the text and the variable it starts
 /// with, if any.
