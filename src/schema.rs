@@ -20,6 +20,20 @@ fn with_version(fields: Vec<Field>) -> SchemaRef {
     )])))
 }
 
+/// A batch of `table` from its columns in schema order. Columns that do not
+/// match the schema (count, type, nullability) are an error naming the
+/// table, never a panic; every table's builder is exercised by the tests.
+pub fn batch(
+    table: &str,
+    schema: SchemaRef,
+    cols: Vec<arrow::array::ArrayRef>,
+) -> Result<arrow::array::RecordBatch, crate::io::IoError> {
+    arrow::array::RecordBatch::try_new(schema, cols).map_err(|e| crate::io::IoError::Schema {
+        table: table.to_string(),
+        message: e.to_string(),
+    })
+}
+
 fn utf8(name: &str) -> Field {
     Field::new(name, DataType::Utf8, false)
 }

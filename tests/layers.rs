@@ -4,8 +4,8 @@
 //! layer is known.
 //!
 //! `cli` is the binary's own module (src/main.rs): no library module can
-//! name it; the stage commands' flags live in `pipeline::args`, which the
-//! command line and the pipeline runner both parse.
+//! name it, and only it uses clap (the stage commands' flags are its own;
+//! the library gets typed configs).
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -124,6 +124,25 @@ fn the_library_never_names_the_command_line() {
     let main =
         std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("src/main.rs")).unwrap();
     assert!(main.contains("mod cli;"));
+}
+
+#[test]
+fn only_the_command_line_uses_clap() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = Vec::new();
+    rust_files(&src, &mut files);
+    let mut bad = Vec::new();
+    for f in files {
+        let rel = f.strip_prefix(&src).unwrap();
+        if rel.starts_with("cli") || rel == Path::new("main.rs") {
+            continue;
+        }
+        let text = std::fs::read_to_string(&f).unwrap();
+        if text.contains("clap::") || text.contains("use clap") {
+            bad.push(rel.display().to_string());
+        }
+    }
+    assert!(bad.is_empty(), "library files that use clap: {bad:?}");
 }
 
 #[test]

@@ -16,12 +16,8 @@ use alfred_prep::pipeline::calibrate::{run as run_stage, CalibrateConfig};
 /// fidelity against THOR's boxes on a held-out split and prints it.
 #[derive(Debug, Args)]
 pub struct CalibrateArgs {
-    /// json_2.1.0 root.
-    #[arg(long, default_value = "fixtures/alfred")]
-    data: PathBuf,
-    /// Layouts folder.
-    #[arg(long, default_value = "fixtures/layouts")]
-    layouts: PathBuf,
+    #[command(flatten)]
+    scene: super::SceneArgs,
     /// Output size table (JSON).
     #[arg(long)]
     out: PathBuf,
@@ -44,15 +40,15 @@ pub struct CalibrateArgs {
     #[arg(long, default_value_t = 3)]
     refine: usize,
     /// Worker threads [default: all cores].
-    #[arg(long, value_parser = alfred_prep::pipeline::args::parse_jobs)]
+    #[arg(long, value_parser = super::parse_jobs)]
     jobs: Option<usize>,
 }
 
 /// Runs `calibrate`.
 pub fn run(a: CalibrateArgs) -> anyhow::Result<u8> {
     let inputs = [
-        ("--data", a.data.as_path()),
-        ("--layouts", a.layouts.as_path()),
+        ("--data", a.scene.data().as_path()),
+        ("--layouts", a.scene.layouts.as_path()),
     ];
     for (flag, out) in [
         ("--out", Some(&a.out)),
@@ -64,9 +60,9 @@ pub fn run(a: CalibrateArgs) -> anyhow::Result<u8> {
         }
     }
     let cfg = CalibrateConfig {
-        data: a.data,
-        layouts: a.layouts,
-        fit_splits: alfred_prep::pipeline::args::comma_list(&a.fit_splits),
+        data: a.scene.data().clone(),
+        layouts: a.scene.layouts,
+        fit_splits: super::comma_list(&a.fit_splits),
         out: a.out,
         report_split: a.report,
         report_out: a.report_out,
@@ -74,7 +70,7 @@ pub fn run(a: CalibrateArgs) -> anyhow::Result<u8> {
         refine: a.refine,
         jobs: a
             .jobs
-            .unwrap_or_else(alfred_prep::pipeline::args::default_jobs)
+            .unwrap_or_else(alfred_prep::pipeline::stage::default_jobs)
             .max(1),
     };
     let (table, report) = run_stage(&cfg).context("calibrate")?;

@@ -1,28 +1,106 @@
-//! `alfred-prep eval` and `alfred-prep rollouts`.
+//! `alfred-prep eval`.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
 
 use anyhow::Context;
+use clap::Args;
 
-use alfred_prep::pipeline::args::eval::{eval_summary_text, EvalArgs, RolloutsArgs};
-use alfred_prep::pipeline::eval::run as run_eval;
-use alfred_prep::pipeline::rollouts::run as run_rollouts;
+use alfred_prep::pipeline::eval::EvalConfig;
+use alfred_prep::pipeline::stage::{Stage, StageCtx};
 
-/// Runs `eval`.
-pub fn run(a: EvalArgs) -> anyhow::Result<u8> {
-    let cfg = a.config()?;
-    let _lock = alfred_prep::pipeline::runner::lock_output(&cfg.out, None)?;
-    let s = run_eval(&cfg).context("eval")?;
-    eprintln!("{}", eval_summary_text(&s, &cfg));
-    Ok(s.report.exit_code())
+use super::{StageArgs, Workers};
+
+/// Score stored rollouts with ALFRED's metrics, without a simulator.
+///
+/// Teacher-forced units get action F1 and exact match; navigation subgoal
+/// units are replayed from the expert pose on the floor plan's walkable grid
+/// and succeed when ALFRED's shortest path to the target is under 3
+/// actions; goal units are judged by ALFRED's goal conditions over the
+/// stored final state. Writes OUT/per_unit.parquet, OUT/metrics.json,
+/// OUT/metrics.md (valid seen and unseen side by side) and OUT/metrics.png.
+/// Lines naming unknown episodes or actions, or malformed, are listed with
+/// file and line and left out (exit code 3).
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    #[command(flatten)]
+    scene: super::SceneArgs,
+    /// A rollout file (JSON Lines, schemas/rollout.schema.json, or ALFRED's
+    /// leaderboard JSON, which is validated only). Repeat for several sets.
+    #[arg(long, required = true)]
+    rollouts: Vec<PathBuf>,
+    /// A name per --rollouts file, in order [default: the file stem].
+    #[arg(long)]
+    name: Vec<String>,
+    /// Extra walkable cells: JSON {"FloorPlan8": [[gx, gz], ...], ...}.
+    #[arg(long)]
+    grid: Option<PathBuf>,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    workers: Workers,
 }
 
-/// Runs `rollouts`.
-pub fn run_rollouts_cmd(a: RolloutsArgs) -> anyhow::Result<u8> {
-    let cfg = a.config()?;
-    let (report, n) = run_rollouts(&cfg).context("rollouts")?;
-    eprintln!(
-        "rollouts: {n} records from {} episodes to {}",
-        report.written,
-        cfg.out_file().display()
-    );
-    Ok(report.exit_code())
+fn read_grid(path: &PathBuf) -> anyhow::Result<HashMap<String, Vec<(i32, i32)>>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
+    let v: HashMap<String, Vec<[i32; 2]>> = serde_json::from_str(&text).with_context(|| {
+        format!(
+            "{}: expected {{\"FloorPlanN\": [[gx, gz], ...]}}",
+            path.display()
+        )
+    })?;
+    Ok(v.into_iter()
+        .map(|(k, cells)| (k, cells.into_iter().map(|[x, z]| (x, z)).collect()))
+        .collect())
+}
+
+impl StageArgs for EvalArgs {
+    const NAME: &'static str = "eval";
+
+    fn into_stage(self) -> anyhow::Result<(Box<dyn Stage>, StageCtx)> {
+        let a = self;
+        if !a.name.is_empty() && a.name.len() != a.rollouts.len() {
+            anyhow::bail!(
+                "{} --name given for {} --rollouts files: give one per file or none",
+                a.name.len(),
+                a.rollouts.len()
+            );
+        }
+        for (i, n) in a.name.iter().enumerate() {
+            if a.name[..i].contains(n) {
+                anyhow::bail!(
+                    "--name {n} is given twice: every rollout set needs its own name \
+                     (rows of per_unit.parquet and metrics.json are keyed by it)"
+                );
+            }
+        }
+        let rollouts = a
+            .rollouts
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let name = a.name.get(i).cloned().unwrap_or_else(|| {
+                    p.file_stem()
+                        .map(|s| s.to_string_lossy().into_owned())
+                        .unwrap_or_else(|| format!("set{i}"))
+                });
+                (name, p.clone())
+            })
+            .collect();
+        let cfg = EvalConfig {
+            data: a.scene.data().clone(),
+            layouts: a.scene.layouts,
+            rollouts,
+            grid: a
+                .grid
+                .as_ref()
+                .map(read_grid)
+                .transpose()?
+                .unwrap_or_default(),
+            grid_file: a.grid,
+            out: a.out,
+        };
+        Ok((Box::new(cfg), a.workers.ctx(None)))
+    }
 }

@@ -1,15 +1,125 @@
 //! `alfred-prep panoramas`.
 
+use std::path::PathBuf;
+
 use anyhow::Context;
+use clap::{Args, ValueEnum};
 
-use alfred_prep::pipeline::args::panoramas::{summary_text, PanoramasArgs};
-use alfred_prep::pipeline::panoramas::run as run_stage;
+use alfred_prep::detect::oracle::OracleDetector;
+use alfred_prep::pipeline::panoramas::{PanoramasConfig, Steps};
+use alfred_prep::pipeline::stage::{Stage, StageCtx};
+use alfred_prep::render::proxy::ProxyRenderer;
+use alfred_prep::scene::sizes::SizeTable;
 
-/// Runs `panoramas`.
-pub fn run(a: PanoramasArgs) -> anyhow::Result<u8> {
-    let cfg = a.config()?;
-    let _lock = alfred_prep::pipeline::runner::lock_output(&cfg.out, cfg.shard)?;
-    let s = run_stage(&cfg).context("panoramas")?;
-    eprintln!("{}", summary_text(&s));
-    Ok(s.report.exit_code())
+use super::{Sharding, StageArgs, Workers};
+
+/// Render an eight-view panorama (45 degrees apart) at every navigation
+/// step, detect the objects in every view and write OUT/panoramas/.
+///
+/// One row per (step, view): split, task_id, t, view, view_rotation,
+/// horizon, detections (object_id, class, inclusive box, pixels, score).
+/// The embedded proxy renderer rasterises the scene's objects as boxes
+/// (sizes fitted by `calibrate`); no simulator is needed.
+#[derive(Debug, Args)]
+pub struct PanoramasArgs {
+    #[command(flatten)]
+    scene: super::SceneArgs,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    selection: super::Selection,
+    /// Which steps get a panorama.
+    #[arg(long, value_enum, default_value_t = StepsArg::Nav)]
+    steps: StepsArg,
+    /// Renderer backend. Only `proxy` is built here (see README).
+    #[arg(long, value_enum, default_value_t = RendererArg::Proxy)]
+    renderer: RendererArg,
+    /// Detector. Only `oracle` is built here.
+    #[arg(long, value_enum, default_value_t = DetectorArg::Oracle)]
+    detector: DetectorArg,
+    /// Frames beside the table.
+    #[arg(long, value_enum, default_value_t = FramesArg::None)]
+    frames: FramesArg,
+    /// A size table from `calibrate` [default: the committed one].
+    #[arg(long)]
+    sizes: Option<PathBuf>,
+    /// Episodes per Parquet shard.
+    #[arg(long, default_value_t = 1000)]
+    episodes_per_shard: usize,
+    #[command(flatten)]
+    sharding: Sharding,
+    #[command(flatten)]
+    workers: Workers,
+}
+
+/// `--steps`.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum StepsArg {
+    /// Navigation steps (the paper's setting).
+    Nav,
+    /// Every step, interaction steps included.
+    All,
+}
+
+/// `--renderer`.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum RendererArg {
+    /// The embedded proxy: the scene's objects rasterised as boxes.
+    Proxy,
+}
+
+/// `--detector`.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum DetectorArg {
+    /// The renderer's own boxes.
+    Oracle,
+}
+
+/// `--frames`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum FramesArg {
+    /// No frames.
+    None,
+    /// One MCAP per episode under OUT/frames/<split>/ for Foxglove: the
+    /// eight views, their boxes, the pose, the goal.
+    Mcap,
+}
+
+impl StageArgs for PanoramasArgs {
+    const NAME: &'static str = "panoramas";
+
+    fn into_stage(self) -> anyhow::Result<(Box<dyn Stage>, StageCtx)> {
+        let a = self;
+        let ctx = a.workers.ctx(a.sharding.shard);
+        let sizes = match &a.sizes {
+            Some(p) => SizeTable::from_json(
+                &std::fs::read_to_string(p).with_context(|| p.display().to_string())?,
+            )
+            .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
+            None => SizeTable::embedded(),
+        };
+        let cfg = PanoramasConfig {
+            data: a.scene.data().clone(),
+            layouts: a.scene.layouts,
+            out: a.out,
+            task: a.selection.task.clone(),
+            splits: a.selection.splits(),
+            steps: match a.steps {
+                StepsArg::Nav => Steps::Nav,
+                StepsArg::All => Steps::All,
+            },
+            renderer: match a.renderer {
+                RendererArg::Proxy => Box::new(ProxyRenderer),
+            },
+            detector: match a.detector {
+                DetectorArg::Oracle => Box::new(OracleDetector),
+            },
+            sizes,
+            sizes_file: a.sizes,
+            episodes_per_shard: a.episodes_per_shard.max(1),
+            frames_mcap: a.frames == FramesArg::Mcap,
+        };
+        Ok((Box::new(cfg), ctx))
+    }
 }

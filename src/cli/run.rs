@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use alfred_prep::pipeline::runner::{run as run_pipeline, summary_table, Mode, RunOptions};
+use alfred_prep::pipeline::runner::{run as run_pipeline, Mode, RunOptions, RunSummary};
 use alfred_prep::pipeline::shard::Shard;
 
 /// Run a pipeline file (pipelines/*.toml): its stages in order, resumable, shardable.
@@ -42,14 +42,14 @@ pub struct RunArgs {
     #[arg(long = "set", value_name = "NAME=VALUE", value_parser = parse_set)]
     sets: Vec<(String, String)>,
     /// Run shard I of N (0-based) of the episode stages.
-    #[arg(long, value_parser = alfred_prep::pipeline::args::labels::parse_shard, conflicts_with = "merge")]
+    #[arg(long, value_parser = super::parse_shard, conflicts_with = "merge")]
     shard: Option<Shard>,
     /// Merge N completed shards, then run the whole-dataset stages.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..100_000))]
     merge: Option<u64>,
     /// Worker threads for every stage [default: all cores]. The output bytes
     /// do not depend on it.
-    #[arg(long, value_parser = alfred_prep::pipeline::args::parse_jobs)]
+    #[arg(long, value_parser = super::parse_jobs)]
     jobs: Option<usize>,
     /// Redo every stage even when its record says it is up to date.
     #[arg(long)]
@@ -83,10 +83,79 @@ pub fn run(a: RunArgs) -> anyhow::Result<u8> {
         progress: !a.quiet,
         force: a.force,
     };
-    let summary = run_pipeline(&opts)?;
+    let summary = run_pipeline(&opts, &super::Registry)?;
     print!("{}", summary_table(&summary));
     if let Some(e) = &summary.error {
         eprintln!("alfred-prep: error: {e}");
     }
     Ok(summary.exit_code)
+}
+
+/// The summary table and where to look.
+pub fn summary_table(s: &RunSummary) -> String {
+    let mut t = String::new();
+    let w = s
+        .rows
+        .iter()
+        .map(|r| r.name.len())
+        .max()
+        .unwrap_or(5)
+        .max(5);
+    t.push_str(&format!(
+        "{:<w$}  {:<9}  {:<10}  {:>7}  {:>7}  {:>8}  {:>8}\n",
+        "stage", "command", "status", "read", "written", "rejected", "seconds"
+    ));
+    for r in &s.rows {
+        let (a, b, c) = match r.counts {
+            Some([a, b, c]) => (a.to_string(), b.to_string(), c.to_string()),
+            None => ("-".into(), "-".into(), "-".into()),
+        };
+        let secs = r.seconds.map_or("-".to_string(), |x| format!("{x:.2}"));
+        t.push_str(&format!(
+            "{:<w$}  {:<9}  {:<10}  {:>7}  {:>7}  {:>8}  {:>8}\n",
+            r.name, r.command, r.status, a, b, c, secs
+        ));
+    }
+    for r in &s.rows {
+        if matches!(r.status.as_str(), "failed" | "waits") {
+            t.push_str(&format!("{}: {}\n", r.name, r.note));
+        }
+    }
+    let look: Vec<String> = s
+        .pipeline
+        .stages
+        .iter()
+        .zip(&s.rows)
+        .filter(|(_, r)| matches!(r.status.as_str(), "ran" | "up to date" | "merged"))
+        .flat_map(|(st, _)| {
+            st.stage
+                .outputs()
+                .into_iter()
+                .filter(|p| p.exists())
+                .map(move |p| {
+                    format!(
+                        "  {:<48} {}",
+                        p.display().to_string() + if p.is_dir() { "/" } else { "" },
+                        st.stage.describe(&p)
+                    )
+                })
+        })
+        .collect();
+    if !look.is_empty() {
+        t.push_str("outputs:\n");
+        for l in look {
+            t.push_str(&l);
+            t.push('\n');
+        }
+    }
+    t.push_str(&format!(
+        "exit code {}{}\n",
+        s.exit_code,
+        match s.exit_code {
+            0 => "",
+            3 => " (finished; some input was rejected: see stderr and manifest.json)",
+            _ => " (failed)",
+        }
+    ));
+    t
 }

@@ -1,14 +1,44 @@
 //! `alfred-prep show`.
 
-use anyhow::Context;
+use std::path::PathBuf;
 
-use alfred_prep::pipeline::args::show::ShowArgs;
-use alfred_prep::pipeline::show::run as run_show;
+use clap::Args;
 
-/// Runs `show`.
-pub fn run(a: ShowArgs) -> anyhow::Result<u8> {
-    let cfg = a.config()?;
-    run_show(&cfg).context("show")?;
-    eprintln!("show: wrote {}", cfg.out.display());
-    Ok(0)
+use alfred_prep::pipeline::show::ShowConfig;
+use alfred_prep::pipeline::stage::{Stage, StageCtx};
+use alfred_prep::scene::sizes::SizeTable;
+
+use super::StageArgs;
+
+/// Draw the eight panorama views of one step side by side, with the oracle's
+/// boxes and class labels and a red arrow for the goal direction (PNG).
+#[derive(Debug, Args)]
+pub struct ShowArgs {
+    #[command(flatten)]
+    scene: super::SceneArgs,
+    /// The episode's task_id.
+    #[arg(long)]
+    task_id: String,
+    /// The step (index into the expert's low actions).
+    #[arg(long, default_value_t = 0)]
+    t: usize,
+    /// Output PNG.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+impl StageArgs for ShowArgs {
+    const NAME: &'static str = "show";
+
+    fn into_stage(self) -> anyhow::Result<(Box<dyn Stage>, StageCtx)> {
+        let cfg = ShowConfig {
+            data: self.scene.data().clone(),
+            layouts: self.scene.layouts,
+            task_id: self.task_id,
+            t: self.t,
+            out: self.out,
+            sizes: SizeTable::embedded(),
+        };
+        Ok((Box::new(cfg), StageCtx::new(None, false)))
+    }
 }

@@ -81,7 +81,18 @@ pub fn base_row(name: &str, split: &str, ep: &Episode, r: &Rollout) -> UnitScore
 }
 
 /// Checks that a record names a unit of this episode; the error is why not.
-pub fn check_unit(ep: &Episode, r: &Rollout) -> Result<(), String> {
+/// A unit that names a real part of its episode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Unit {
+    /// The whole episode, teacher-forced.
+    TeacherForced,
+    /// The whole task, judged by goal conditions.
+    Goal,
+    /// Subgoal `k` (an evaluated one: not a `NoOp`).
+    Subgoal(usize),
+}
+
+pub fn check_unit(ep: &Episode, r: &Rollout) -> Result<Unit, String> {
     if r.repeat_idx >= ep.annotations.len() {
         return Err(format!(
             "repeat_idx {} but episode {} has {} annotations",
@@ -90,23 +101,25 @@ pub fn check_unit(ep: &Episode, r: &Rollout) -> Result<(), String> {
             ep.annotations.len()
         ));
     }
-    if r.mode == Some(Mode::Subgoal) {
-        let k = r.subgoal_idx.unwrap_or(usize::MAX);
-        match ep.subgoals.get(k) {
-            None => {
-                return Err(format!(
+    match r.mode {
+        Some(Mode::TeacherForced) => Ok(Unit::TeacherForced),
+        Some(Mode::Goal) => Ok(Unit::Goal),
+        Some(Mode::Subgoal) => {
+            let k = r.subgoal_idx.unwrap_or(usize::MAX);
+            match ep.subgoals.get(k) {
+                None => Err(format!(
                     "subgoal_idx {k} but episode {} has {} subgoals",
                     ep.task_id,
                     ep.subgoals.len()
-                ))
+                )),
+                Some(s) if s.discrete_action == "NoOp" => {
+                    Err(format!("subgoal {k} is a NoOp, never evaluated"))
+                }
+                Some(_) => Ok(Unit::Subgoal(k)),
             }
-            Some(s) if s.discrete_action == "NoOp" => {
-                return Err(format!("subgoal {k} is a NoOp, never evaluated"))
-            }
-            _ => {}
         }
+        None => Err("no mode".into()),
     }
-    Ok(())
 }
 
 /// Scores a teacher-forced unit: action F1 and exact match against the

@@ -27,6 +27,15 @@ pub enum IoError {
         /// The cause.
         source: ::parquet::errors::ParquetError,
     },
+    /// The columns built for a table do not match its schema (the code
+    /// drifted from `schema.rs`): a bug, reported, never a panic.
+    #[error("table {table}: the columns built do not match its schema: {message}")]
+    Schema {
+        /// The table.
+        table: String,
+        /// Arrow's account of the mismatch.
+        message: String,
+    },
     /// Any other problem with a named file.
     #[error("{path}: {message}")]
     Other {

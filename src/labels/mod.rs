@@ -11,6 +11,7 @@ use arrow::array::{
 };
 
 use crate::alfred::traj::Episode;
+use crate::io::IoError;
 use crate::replay::{goal_angle, goal_poses, location_mismatches, replay, subgoal_spans};
 use crate::scene::state::held_objects;
 use crate::schema;
@@ -44,7 +45,7 @@ pub fn episode_labels(
     split: &str,
     ep: &Episode,
     panoramas: Option<&tokens::PanoramaIndex>,
-) -> EpisodeLabels {
+) -> Result<EpisodeLabels, IoError> {
     let (poses, final_pose) = replay(ep);
     let goals = goal_poses(ep, &poses, final_pose);
     let n = ep.low.len();
@@ -132,14 +133,14 @@ pub fn episode_labels(
                 .collect();
             cols.push(tokens::tokens_column(&rows));
             cols.extend(tokens::token_tensor_columns(rows.iter().map(Vec::as_slice)));
-            examples = Some(example_rows(split, ep, &goal_vals, &rows));
+            examples = Some(example_rows(split, ep, &goal_vals, &rows)?);
             schema::steps_with_tokens()
         }
     };
-    let steps = RecordBatch::try_new(schema, cols).expect("steps columns match the schema");
+    let steps = schema::batch("steps", schema, cols)?;
 
-    let (subgoals, high_descs_mismatches) = subgoal_rows(split, ep);
-    EpisodeLabels {
+    let (subgoals, high_descs_mismatches) = subgoal_rows(split, ep)?;
+    Ok(EpisodeLabels {
         steps,
         subgoals,
         examples,
@@ -147,12 +148,12 @@ pub fn episode_labels(
         location_mismatches: location_mismatches(ep, &goals),
         high_descs_mismatches,
         missing_panoramas,
-    }
+    })
 }
 
 /// The granular examples: one row per (annotation, subgoal) for every
 /// annotation whose `high_descs` count equals the subgoal count.
-fn subgoal_rows(split: &str, ep: &Episode) -> (RecordBatch, usize) {
+fn subgoal_rows(split: &str, ep: &Episode) -> Result<(RecordBatch, usize), IoError> {
     let spans = subgoal_spans(ep);
     let k = ep.subgoals.len();
     let mut split_b = StringBuilder::new();
@@ -196,9 +197,10 @@ fn subgoal_rows(split: &str, ep: &Episode) -> (RecordBatch, usize) {
         Arc::new(start_b.finish()),
         Arc::new(end_b.finish()),
     ];
-    let batch =
-        RecordBatch::try_new(schema::subgoals(), cols).expect("subgoal columns match the schema");
-    (batch, mismatches)
+    Ok((
+        schema::batch("subgoals", schema::subgoals(), cols)?,
+        mismatches,
+    ))
 }
 
 /// The `examples` rows: for every annotation with subgoal rows, one row per
@@ -209,7 +211,7 @@ fn example_rows(
     ep: &Episode,
     goals: &[Option<(f64, f64, f64)>],
     tokens: &[Vec<tokens::Token>],
-) -> RecordBatch {
+) -> Result<RecordBatch, IoError> {
     let k = ep.subgoals.len();
     let mut split_b = StringBuilder::new();
     let mut task_b = StringBuilder::new();
@@ -257,7 +259,7 @@ fn example_rows(
         Arc::new(dist_b.finish()),
     ];
     cols.extend(tokens::token_tensor_columns(rows.iter().copied()));
-    RecordBatch::try_new(schema::examples(), cols).expect("example columns match the schema")
+    schema::batch("examples", schema::examples(), cols)
 }
 
 /// One row of the `episodes` table.
@@ -286,7 +288,7 @@ pub struct EpisodeRow {
 }
 
 /// A one-row `episodes` batch.
-pub fn episode_row_batch(r: &EpisodeRow) -> RecordBatch {
+pub fn episode_row_batch(r: &EpisodeRow) -> Result<RecordBatch, IoError> {
     let s = |v: &str| Arc::new(arrow::array::StringArray::from(vec![v])) as ArrayRef;
     let so =
         |v: &Option<String>| Arc::new(arrow::array::StringArray::from(vec![v.clone()])) as ArrayRef;
@@ -303,5 +305,5 @@ pub fn episode_row_batch(r: &EpisodeRow) -> RecordBatch {
         i(r.location_mismatches),
         s(&r.status),
     ];
-    RecordBatch::try_new(schema::episodes(), cols).expect("episode columns match the schema")
+    schema::batch("episodes", schema::episodes(), cols)
 }

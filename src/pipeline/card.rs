@@ -160,7 +160,7 @@ fn how_made(m: &Value, stage: &str) -> Option<Value> {
         .filter(|(k, _)| {
             !matches!(
                 k.as_str(),
-                "data" | "layouts" | "panoramas" | "jobs" | "shard"
+                "data" | "layouts" | "panoramas" | "sizes" | "jobs" | "shard"
             )
         })
         .map(|(k, v)| (k.clone(), v.clone()))

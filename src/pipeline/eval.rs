@@ -15,17 +15,19 @@ use crate::alfred::source::{list_episodes, ordered_map, read_episode};
 use crate::alfred::traj::{Episode, Parsed};
 use crate::eval::report::{metrics_json, metrics_markdown, SetAcc};
 use crate::eval::rollout::{parse_leaderboard, parse_line, Mode, Rollout};
-use crate::eval::score::{self, UnitScore, NO_INSTRUCTION};
+use crate::eval::score::{self, Unit, UnitScore, NO_INSTRUCTION};
 use crate::io::parquet::OutputFile;
 use crate::io::{manifest, outdir::Staging, IoError};
 use crate::nav::{replay_nav_unit, walkable, DistanceField};
+use crate::pipeline::driver::manifest_entry;
 use crate::pipeline::labels::StageError;
 use crate::pipeline::report::{RejectedInput, RunReport};
+use crate::pipeline::stage::{Outcome, StageConfig, StageCtx};
 use crate::replay::{replay, subgoal_spans};
 use crate::schema;
 
 /// A validated `eval` configuration.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize)]
 pub struct EvalConfig {
     /// json_2.1.0 root: the episodes the rollouts name, and the expert cells
     /// added to the walkable grid.
@@ -33,15 +35,56 @@ pub struct EvalConfig {
     /// ALFRED layouts folder.
     pub layouts: PathBuf,
     /// Rollout files with the name of each set.
+    #[serde(serialize_with = "named_files")]
     pub rollouts: Vec<(String, PathBuf)>,
     /// Extra walkable cells per floor plan (`--grid FILE`).
+    #[serde(skip)]
     pub grid: HashMap<String, Vec<(i32, i32)>>,
+    /// The file `grid` was read from.
+    #[serde(rename = "grid")]
+    pub grid_file: Option<PathBuf>,
     /// Output root.
+    #[serde(skip)]
     pub out: PathBuf,
-    /// Worker threads.
-    pub jobs: usize,
-    /// A progress bar while the episodes are read.
-    pub progress: bool,
+}
+
+fn named_files<S: serde::Serializer>(sets: &[(String, PathBuf)], s: S) -> Result<S::Ok, S::Error> {
+    s.collect_seq(sets.iter().map(|(n, p)| json!({"name": n, "file": p})))
+}
+
+impl StageConfig for EvalConfig {
+    const COMMAND: &'static str = "eval";
+    const SHARDABLE: bool = false;
+    const OUTPUTS: &'static [(&'static str, &'static str)] = &[
+        ("per_unit.parquet", "Parquet: score per unit"),
+        ("metrics.json", "metrics (JSON)"),
+        ("metrics.md", "metrics table (Markdown)"),
+        ("metrics.png", "metrics chart"),
+    ];
+
+    fn inputs(&self) -> Vec<(&'static str, &Path)> {
+        let mut v = vec![
+            ("--data", self.data.as_path()),
+            ("--layouts", &self.layouts),
+        ];
+        v.extend(
+            self.rollouts
+                .iter()
+                .map(|(_, p)| ("--rollouts", p.as_path())),
+        );
+        v.extend(self.grid_file.as_deref().map(|p| ("--grid", p)));
+        v
+    }
+    fn out(&self) -> &Path {
+        &self.out
+    }
+    fn run(&self, ctx: &StageCtx) -> anyhow::Result<Outcome> {
+        let s = run(self, ctx)?;
+        let mut o =
+            Outcome::of_report(&s.report, s.text(&self.out)).with_files(&self.out, &s.outputs);
+        o.counts[2] = s.report.errors.len() as u64;
+        Ok(o)
+    }
 }
 
 /// Every episode with a plan in the data tree, by task id, and the cells
@@ -109,6 +152,25 @@ pub struct EvalSummary {
     pub scoring_seconds: f64,
 }
 
+impl EvalSummary {
+    /// The line printed after a run writing to `out`.
+    pub fn text(&self, out: &Path) -> String {
+        format!(
+            "eval: {} lines read, {} units, {} scored ({} left out: {}; {} lines rejected: {}) in {:.2} s ({:.3} s scoring); metrics in {}/metrics.md",
+            self.report.read,
+            self.units,
+            self.report.written,
+            self.report.skipped.values().sum::<u64>(),
+            RunReport::counts_text(&self.report.skipped),
+            self.report.errors.len(),
+            RunReport::counts_text(&self.report.rejected),
+            self.seconds,
+            self.scoring_seconds,
+            out.display()
+        )
+    }
+}
+
 /// A floor plan's layout graph and walkable cells.
 type FloorPlanGrid = (Layout, HashSet<(i32, i32)>);
 
@@ -116,6 +178,9 @@ struct NavJob {
     row: usize,
     floor_plan: String,
     target: (i32, i32, i32),
+    /// The subgoal and its goal.
+    subgoal: usize,
+    goal: crate::alfred::traj::GridGoal,
 }
 
 fn unit_key(r: &Rollout) -> (String, usize, Mode, Option<usize>) {
@@ -176,9 +241,9 @@ fn finish_line(line: &mut Vec<u8>, len: u64, cap: u64) -> Line {
 }
 
 /// Runs the stage.
-pub fn run(cfg: &EvalConfig) -> Result<EvalSummary, StageError> {
+pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> {
     let start = Instant::now();
-    let index = index_episodes(&cfg.data, cfg.jobs, cfg.progress)?;
+    let index = index_episodes(&cfg.data, ctx.jobs, ctx.progress)?;
     let mut report = RunReport::default();
     let mut rows: Vec<UnitScore> = Vec::new();
     let mut records: Vec<Rollout> = Vec::new();
@@ -282,11 +347,14 @@ pub fn run(cfg: &EvalConfig) -> Result<EvalSummary, StageError> {
                 sets[set_idx].1.rejected += 1;
                 continue;
             };
-            if let Err(e) = score::check_unit(ep, &r) {
-                reject(&mut report, place, "bad_unit", e);
-                sets[set_idx].1.rejected += 1;
-                continue;
-            }
+            let unit = match score::check_unit(ep, &r) {
+                Ok(u) => u,
+                Err(e) => {
+                    reject(&mut report, place, "bad_unit", e);
+                    sets[set_idx].1.rejected += 1;
+                    continue;
+                }
+            };
             if !seen.insert(unit_key(&r)) {
                 reject(
                     &mut report,
@@ -298,17 +366,16 @@ pub fn run(cfg: &EvalConfig) -> Result<EvalSummary, StageError> {
                 continue;
             }
             let mut row = score::base_row(name, split, ep, &r);
-            match r.mode.expect("parsed mode") {
-                Mode::TeacherForced => score::score_teacher_forced(&mut row, ep, &r),
-                Mode::Goal => {
+            match unit {
+                Unit::TeacherForced => score::score_teacher_forced(&mut row, ep, &r),
+                Unit::Goal => {
                     if let Err(e) = score::score_goal(&mut row, ep, &r) {
                         reject(&mut report, place, "bad_unit", e);
                         sets[set_idx].1.rejected += 1;
                         continue;
                     }
                 }
-                Mode::Subgoal => {
-                    let k = r.subgoal_idx.expect("checked");
+                Unit::Subgoal(k) => {
                     let sub = &ep.subgoals[k];
                     if ep.annotations[r.repeat_idx].high_descs.len() <= k {
                         row.status = NO_INSTRUCTION.into();
@@ -317,6 +384,8 @@ pub fn run(cfg: &EvalConfig) -> Result<EvalSummary, StageError> {
                             row: rows.len(),
                             floor_plan: ep.floor_plan.clone(),
                             target: (loc.gx, loc.gz, loc.dir),
+                            subgoal: k,
+                            goal: loc,
                         });
                     } else {
                         score::score_other_subgoal(&mut row, ep, &r, k);
@@ -365,13 +434,18 @@ pub fn run(cfg: &EvalConfig) -> Result<EvalSummary, StageError> {
                 for job in &nav_jobs[g..end] {
                     let r = &records[job.row];
                     let (_, ep) = &index.episodes[&r.task_id];
-                    let k = r.subgoal_idx.expect("subgoal unit");
+                    let k = job.subgoal;
                     let (poses, last) = replay(ep);
                     let (start_t, _) = subgoal_spans(ep)[k];
                     let start_pose = poses.get(start_t).copied().unwrap_or(last);
-                    let goal = ep.subgoals[k].location.expect("nav subgoal");
-                    let o =
-                        replay_nav_unit(start_pose, &r.actions, k == 0, walk, &mut field, &goal);
+                    let o = replay_nav_unit(
+                        start_pose,
+                        &r.actions,
+                        k == 0,
+                        walk,
+                        &mut field,
+                        &job.goal,
+                    );
                     score::fill_nav(&mut rows[job.row], score::expert_pl(ep, k), &o);
                 }
             }
@@ -433,19 +507,14 @@ pub fn run(cfg: &EvalConfig) -> Result<EvalSummary, StageError> {
     }
     report.skipped = skipped;
     let seconds = start.elapsed().as_secs_f64();
-    let entry = json!({
-        "version": env!("CARGO_PKG_VERSION"),
-        "arguments": {
-            "data": cfg.data.display().to_string(),
-            "layouts": cfg.layouts.display().to_string(),
-            "rollouts": cfg.rollouts.iter().map(|(n, p)| json!({"name": n, "file": p.display().to_string()})).collect::<Vec<_>>(),
-            "grid_floor_plans": cfg.grid.len(),
-        },
-        "seconds": seconds,
-        "scoring_seconds": scoring_seconds,
-        "counts": report.to_json(),
-        "outputs": outputs,
-    });
+    let entry = manifest_entry(
+        cfg,
+        ctx,
+        start,
+        &report,
+        &outputs,
+        json!({"scoring_seconds": scoring_seconds}),
+    );
     manifest::update_stage(&cfg.out, "eval", entry)?;
     Ok(EvalSummary {
         report,
@@ -472,13 +541,13 @@ pub fn per_unit_parquet(rows: &[UnitScore]) -> Result<Vec<u8>, IoError> {
         Some(crate::io::parquet::writer_properties(&version)),
     )
     .map_err(err)?;
-    w.write(&per_unit_batch(rows)).map_err(err)?;
+    w.write(&per_unit_batch(rows)?).map_err(err)?;
     w.close().map_err(err)?;
     Ok(buf)
 }
 
 /// The rows as one `per_unit` batch.
-pub fn per_unit_batch(rows: &[UnitScore]) -> RecordBatch {
+pub fn per_unit_batch(rows: &[UnitScore]) -> Result<RecordBatch, IoError> {
     let s = |f: &dyn Fn(&UnitScore) -> String| {
         Arc::new(StringArray::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
     };
@@ -514,5 +583,5 @@ pub fn per_unit_batch(rows: &[UnitScore]) -> RecordBatch {
         i(&|r| r.gc_total),
         s(&|r| r.status.clone()),
     ];
-    RecordBatch::try_new(schema::per_unit(), cols).expect("per_unit columns match the schema")
+    schema::batch("per_unit", schema::per_unit(), cols)
 }

@@ -1,21 +1,22 @@
 //! The `labels` stage: every expert trajectory replayed into the `steps`,
 //! `subgoals` and `episodes` tables (SPEC sections 1-3).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use serde_json::json;
 
-use crate::alfred::source::{list_episodes, ordered_map, read_episode, EpisodeRef, SourceError};
+use crate::alfred::source::{read_episode, EpisodeRef, SourceError};
 use crate::alfred::task::TaskFilter;
 use crate::alfred::traj::{Parsed, Reason, Rejection};
 use crate::io::parquet::{OutputFile, ShardedWriter};
-use crate::io::{manifest, outdir::Staging, IoError};
+use crate::io::{outdir::Staging, IoError};
 use crate::labels::tokens::PanoramaIndex;
 use crate::labels::{episode_labels, episode_row_batch, EpisodeLabels, EpisodeRow};
-use crate::pipeline::progress;
+use crate::pipeline::driver::{manifest_entry, publish, Episodes, Keep, Read};
 use crate::pipeline::report::RunReport;
-use crate::pipeline::shard::{self, Shard};
+use crate::pipeline::shard;
+use crate::pipeline::stage::{by_name, Outcome, StageConfig, StageCtx};
 use crate::schema;
 
 /// The tables this stage owns under `OUT` (`examples` only with
@@ -23,44 +24,54 @@ use crate::schema;
 pub const TABLES: [&str; 4] = ["steps", "subgoals", "episodes", "examples"];
 
 /// A validated `labels` configuration.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize)]
 pub struct LabelsConfig {
     /// json_2.1.0 root (split folders below it).
     pub data: PathBuf,
     /// Output root.
+    #[serde(skip)]
     pub out: PathBuf,
     /// Which task types to keep.
+    #[serde(serialize_with = "by_name")]
     pub task: TaskFilter,
     /// Splits to read; `None` reads every split folder present.
     pub splits: Option<Vec<String>>,
-    /// Worker threads.
-    pub jobs: usize,
     /// Episodes per Parquet shard.
     pub episodes_per_shard: usize,
-    /// Show a progress bar on stderr.
-    pub progress: bool,
     /// `OUT/panoramas` of a `panoramas` run: adds the `tokens` column.
     pub panoramas: Option<PathBuf>,
-    /// Process only this shard of the episodes (shard-suffixed files, no
-    /// manifest entry: the runner's merge writes it).
-    pub shard: Option<Shard>,
 }
 
-impl Default for LabelsConfig {
-    fn default() -> Self {
-        LabelsConfig {
-            data: PathBuf::from("fixtures/alfred"),
-            out: PathBuf::from("out"),
-            task: TaskFilter::All,
-            splits: None,
-            jobs: std::thread::available_parallelism()
-                .map(|n| n.get())
-                .unwrap_or(1),
-            episodes_per_shard: 1000,
-            progress: true,
-            panoramas: None,
-            shard: None,
-        }
+impl StageConfig for LabelsConfig {
+    const COMMAND: &'static str = "labels";
+    const SHARDABLE: bool = true;
+    const OUTPUTS: &'static [(&'static str, &'static str)] = &[
+        ("steps", "Parquet: goal angles (and tokens) per step"),
+        ("subgoals", "Parquet: granular instruction examples"),
+        ("episodes", "Parquet: one row per episode read"),
+        (
+            "examples",
+            "Parquet: one row per (nav step, annotation): train on this",
+        ),
+    ];
+
+    fn inputs(&self) -> Vec<(&'static str, &Path)> {
+        let mut v = vec![("--data", self.data.as_path())];
+        v.extend(self.panoramas.as_deref().map(|p| ("--panoramas", p)));
+        v
+    }
+    fn out(&self) -> &Path {
+        &self.out
+    }
+    fn writes(&self, output: &str) -> bool {
+        output != "examples" || self.panoramas.is_some()
+    }
+    fn run(&self, ctx: &StageCtx) -> anyhow::Result<Outcome> {
+        let s = run(self, ctx)?;
+        Ok(Outcome {
+            entry: s.entry.clone(),
+            ..Outcome::of_report(&s.report, s.text(&self.out)).with_files(&self.out, &s.outputs)
+        })
     }
 }
 
@@ -126,34 +137,36 @@ impl LabelsSummary {
 
 /// What a worker makes of one episode file.
 enum Work {
-    Rejected(Rejection),
-    NoPlan {
-        task_id: String,
-        floor_plan: String,
-        n_annotations: usize,
-    },
-    Filtered(Box<EpisodeRow>),
+    /// Rejected or skipped: the episode row, when the file told enough for
+    /// one beyond its path.
+    Skipped(Option<Box<EpisodeRow>>),
     Labelled(Box<EpisodeRow>, Box<EpisodeLabels>, usize),
+    /// Its rows could not be built: the stage stops.
+    Failed(IoError),
 }
 
-fn work(r: &EpisodeRef, task: &TaskFilter, panoramas: Option<&PanoramaIndex>) -> Work {
-    let parsed = match read_episode(r) {
-        Ok(p) => p,
-        Err(e) => return Work::Rejected(e),
-    };
-    let ep = match parsed {
-        Parsed::NoPlan {
+fn work(r: &EpisodeRef, task: &TaskFilter, panoramas: Option<&PanoramaIndex>) -> Read<Work> {
+    let ep = match read_episode(r) {
+        Err(e) => return Read::invalid(e, Work::Skipped(None)),
+        Ok(Parsed::NoPlan {
             task_id,
             floor_plan,
             n_annotations,
-        } => {
-            return Work::NoPlan {
+        }) => {
+            let row = EpisodeRow {
+                split: r.split.clone(),
+                task_id: task_id.clone(),
+                floor_plan: Some(floor_plan),
+                n_annotations: Some(n_annotations as i32),
+                ..EpisodeRow::default()
+            };
+            return Read::rejected(
                 task_id,
-                floor_plan,
-                n_annotations,
-            }
+                Rejection::expected(Reason::NoPlan),
+                Work::Skipped(Some(Box::new(row))),
+            );
         }
-        Parsed::Episode(ep) => ep,
+        Ok(Parsed::Episode(ep)) => ep,
     };
     let mut row = EpisodeRow {
         split: r.split.clone(),
@@ -168,60 +181,65 @@ fn work(r: &EpisodeRef, task: &TaskFilter, panoramas: Option<&PanoramaIndex>) ->
         status: "ok".into(),
     };
     if !task.keeps(&ep.task_type) {
-        row.status = Reason::TaskFilter.as_str().into();
-        return Work::Filtered(Box::new(row));
+        return Read::rejected(
+            ep.task_id.clone(),
+            Rejection::expected(Reason::TaskFilter),
+            Work::Skipped(Some(Box::new(row))),
+        );
     }
-    let labels = episode_labels(&r.split, &ep, panoramas);
+    let labels = match episode_labels(&r.split, &ep, panoramas) {
+        Ok(l) => l,
+        Err(e) => return Read::done(ep.task_id.clone(), Work::Failed(e)),
+    };
     row.location_mismatches = Some(labels.location_mismatches as i32);
-    let has_end = ep.has_end;
-    Work::Labelled(Box::new(row), Box::new(labels), usize::from(!has_end))
+    let missing_end = usize::from(!ep.has_end);
+    Read::done(
+        ep.task_id.clone(),
+        Work::Labelled(Box::new(row), Box::new(labels), missing_end),
+    )
 }
 
 /// Runs the stage.
-pub fn run(cfg: &LabelsConfig) -> Result<LabelsSummary, StageError> {
+pub fn run(cfg: &LabelsConfig, ctx: &StageCtx) -> Result<LabelsSummary, StageError> {
     let start = Instant::now();
-    let all = list_episodes(&cfg.data, cfg.splits.as_deref())?;
-    let (refs, mut first) = shard::select(&all, cfg.shard, cfg.jobs, &shard::keeps_task(&cfg.task));
+    let episodes = Episodes::new(
+        "labels",
+        &cfg.data,
+        cfg.splits.as_deref(),
+        Keep::Task(&cfg.task),
+    );
+    let all = episodes.list()?;
     let panoramas = cfg
         .panoramas
         .as_deref()
-        .map(|p| PanoramaIndex::load_shard(p, cfg.shard))
+        .map(|p| PanoramaIndex::load_shard(p, ctx.shard))
         .transpose()?;
     std::fs::create_dir_all(&cfg.out).map_err(|e| IoError::file(&cfg.out, e))?;
-    let staging = Staging::new(&cfg.out, &shard::stage_dir("labels", cfg.shard))?;
-    let suffix = cfg.shard.map(|s| s.suffix());
-    let per = cfg.episodes_per_shard;
-    let steps_schema = if panoramas.is_some() {
-        schema::steps_with_tokens()
-    } else {
-        schema::steps()
-    };
-    let mut steps = ShardedWriter::new(&staging.table_dir("steps"), "steps", steps_schema, per)?
-        .with_shard(suffix.clone());
-    let mut subgoals = ShardedWriter::new(
-        &staging.table_dir("subgoals"),
-        "subgoals",
-        schema::subgoals(),
-        per,
-    )?
-    .with_shard(suffix.clone());
-    let mut episodes = ShardedWriter::new(
-        &staging.table_dir("episodes"),
-        "episodes",
-        schema::episodes(),
-        per,
-    )?
-    .with_shard(suffix.clone());
-    let mut examples = match panoramas {
-        Some(_) => Some(
+    let staging = Staging::new(&cfg.out, &shard::stage_dir("labels", ctx.shard))?;
+    let suffix = ctx.shard.map(|s| s.suffix());
+    let writer = |table: &str, schema| {
+        Ok::<_, IoError>(
             ShardedWriter::new(
-                &staging.table_dir("examples"),
-                "examples",
-                schema::examples(),
-                per,
+                &staging.table_dir(table),
+                table,
+                schema,
+                cfg.episodes_per_shard,
             )?
-            .with_shard(suffix),
-        ),
+            .with_shard(suffix.clone()),
+        )
+    };
+    let mut steps = writer(
+        "steps",
+        if panoramas.is_some() {
+            schema::steps_with_tokens()
+        } else {
+            schema::steps()
+        },
+    )?;
+    let mut subgoals = writer("subgoals", schema::subgoals())?;
+    let mut episode_rows = writer("episodes", schema::episodes())?;
+    let mut examples = match panoramas {
+        Some(_) => Some(writer("examples", schema::examples())?),
         None => None,
     };
     // Without panoramas there are no examples: an `examples/` an earlier run
@@ -237,128 +255,68 @@ pub fn run(cfg: &LabelsConfig) -> Result<LabelsSummary, StageError> {
         &TABLES[..3]
     };
 
-    let pb = progress::bar(refs.len() as u64, "labels", cfg.progress);
     let mut report = RunReport::default();
-    let mut index = 0usize;
-    ordered_map(
-        refs,
-        cfg.jobs,
+    episodes.drive(
+        all,
+        ctx,
+        &mut report,
         |r| work(r, &cfg.task, panoramas.as_ref()),
-        |w| -> Result<(), StageError> {
-            let r = &refs[index];
-            index += 1;
-            report.read += 1;
-            pb.inc(1);
-            let reject = |report: &mut RunReport, e: Rejection| {
-                report.record(&r.path, &e, |line| pb.suspend(|| eprintln!("{line}")));
-                EpisodeRow {
-                    split: r.split.clone(),
-                    task_id: r.trial.clone(),
-                    status: e.reason.as_str().into(),
+        |c, report| {
+            let row = match c.work {
+                Some(Work::Labelled(mut row, labels, missing_end)) => {
+                    steps.write_episode(&labels.steps)?;
+                    subgoals.write_episode(&labels.subgoals)?;
+                    if let (Some(w), Some(b)) = (examples.as_mut(), &labels.examples) {
+                        w.write_episode(b)?;
+                    }
+                    if labels.usable_annotations == 0 {
+                        // Steps are written, but no annotation gives
+                        // subgoal (or example) rows.
+                        row.status = "high_descs_mismatch".into();
+                    }
+                    report.written += 1;
+                    report.quirk("missing_end", missing_end as u64);
+                    report.quirk("location_mismatch", labels.location_mismatches as u64);
+                    report.quirk("high_descs_mismatch", labels.high_descs_mismatches as u64);
+                    report.quirk("missing_panorama", labels.missing_panoramas as u64);
+                    *row
+                }
+                Some(Work::Failed(e)) => return Err(e.into()),
+                Some(Work::Skipped(Some(row))) => *row,
+                Some(Work::Skipped(None)) | None => EpisodeRow {
+                    split: c.episode.split.clone(),
+                    task_id: c.task_id.unwrap_or_else(|| c.episode.trial.clone()),
                     ..EpisodeRow::default()
-                }
+                },
             };
-            // The first episode of a task_id in path order wins.
-            let task_id = match &w {
-                Work::Rejected(_) => None,
-                Work::NoPlan { task_id, .. } => Some(task_id.clone()),
-                Work::Filtered(row) | Work::Labelled(row, ..) => Some(row.task_id.clone()),
+            let row = match &c.rejection {
+                Some(e) => EpisodeRow {
+                    status: e.reason.as_str().into(),
+                    ..row
+                },
+                None => row,
             };
-            let duplicate = task_id.as_ref().and_then(|id| first.claim(id).err());
-            let row = if let Some(e) = duplicate {
-                let mut row = reject(&mut report, e);
-                row.task_id = task_id.unwrap_or_default();
-                row
-            } else {
-                match w {
-                    Work::Rejected(e) => reject(&mut report, e),
-                    Work::NoPlan {
-                        task_id,
-                        floor_plan,
-                        n_annotations,
-                    } => {
-                        let e = Rejection {
-                            reason: Reason::NoPlan,
-                            detail: String::new(),
-                        };
-                        report.record(&r.path, &e, |_| {});
-                        EpisodeRow {
-                            split: r.split.clone(),
-                            task_id,
-                            floor_plan: Some(floor_plan),
-                            n_annotations: Some(n_annotations as i32),
-                            status: e.reason.as_str().into(),
-                            ..EpisodeRow::default()
-                        }
-                    }
-                    Work::Filtered(row) => {
-                        let e = Rejection {
-                            reason: Reason::TaskFilter,
-                            detail: String::new(),
-                        };
-                        report.record(&r.path, &e, |_| {});
-                        *row
-                    }
-                    Work::Labelled(mut row, labels, missing_end) => {
-                        steps.write_episode(&labels.steps)?;
-                        subgoals.write_episode(&labels.subgoals)?;
-                        if let (Some(w), Some(b)) = (examples.as_mut(), &labels.examples) {
-                            w.write_episode(b)?;
-                        }
-                        if labels.usable_annotations == 0 {
-                            // Steps are written, but no annotation gives
-                            // subgoal (or example) rows.
-                            row.status = "high_descs_mismatch".into();
-                        }
-                        report.written += 1;
-                        report.quirk("missing_end", missing_end as u64);
-                        report.quirk("location_mismatch", labels.location_mismatches as u64);
-                        report.quirk("high_descs_mismatch", labels.high_descs_mismatches as u64);
-                        report.quirk("missing_panorama", labels.missing_panoramas as u64);
-                        *row
-                    }
-                }
-            };
-            episodes.write_episode(&episode_row_batch(&row))?;
+            episode_rows.write_episode(&episode_row_batch(&row)?)?;
             Ok(())
         },
     )?;
-    pb.finish_and_clear();
 
     let mut outputs = steps.finish()?;
     outputs.extend(subgoals.finish()?);
-    outputs.extend(episodes.finish()?);
+    outputs.extend(episode_rows.finish()?);
     if let Some(w) = examples {
         outputs.extend(w.finish()?);
     }
-    match cfg.shard {
+    match ctx.shard {
         None => staging.commit(tables)?,
         Some(sh) => staging.commit_merge(tables, &|_, f| sh.replaces(f))?,
     }
-    let seconds = start.elapsed().as_secs_f64();
-    let entry = json!({
-        "version": env!("CARGO_PKG_VERSION"),
-        "arguments": {
-            "data": cfg.data.display().to_string(),
-            "task": cfg.task.name(),
-            "splits": cfg.splits,
-            "jobs": cfg.jobs,
-            "episodes_per_shard": cfg.episodes_per_shard,
-            "panoramas": cfg.panoramas.as_ref().map(|p| p.display().to_string()),
-            "shard": cfg.shard.map(|s| s.to_string()),
-        },
-        "seconds": seconds,
-        "counts": report.to_json(),
-        "outputs": outputs,
-    });
-    if cfg.shard.is_none() {
-        manifest::update_stage(&cfg.out, "labels", entry.clone())?;
-        crate::pipeline::card::refresh(&cfg.out);
-    }
+    let entry = manifest_entry(cfg, ctx, start, &report, &outputs, json!({}));
+    publish(cfg, ctx, &entry)?;
     Ok(LabelsSummary {
         report,
         outputs,
-        seconds,
+        seconds: start.elapsed().as_secs_f64(),
         entry,
     })
 }

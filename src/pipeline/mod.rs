@@ -1,12 +1,14 @@
 //! Stage runners: each turns a validated config into outputs under `OUT`
 //! and a run report.
 
-pub mod args;
 pub mod calibrate;
 pub mod card;
+pub mod driver;
 pub mod eval;
 pub mod fidelity;
+pub mod fingerprint;
 pub mod labels;
+pub mod lock;
 pub mod mcap;
 pub mod panoramas;
 pub mod plan;
@@ -16,4 +18,5 @@ pub mod rollouts;
 pub mod runner;
 pub mod shard;
 pub mod show;
+pub mod stage;
 pub mod state;

@@ -3,7 +3,7 @@
 //! rendered, detected and written as a row of `OUT/panoramas/`.
 
 use std::collections::{HashMap, HashSet};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -14,17 +14,18 @@ use arrow::array::{
 use arrow::buffer::OffsetBuffer;
 use serde_json::json;
 
-use crate::alfred::source::{list_episodes, ordered_map, read_episode_full, EpisodeRef};
+use crate::alfred::source::{read_episode_full, EpisodeRef};
 use crate::alfred::task::TaskFilter;
 use crate::alfred::traj::{Episode, Parsed, Reason, Rejection};
 use crate::detect::{Detection, Detector};
 use crate::geometry::view_camera;
 use crate::io::parquet::{OutputFile, ShardedWriter};
-use crate::io::{manifest, outdir::Staging, IoError};
+use crate::io::{outdir::Staging, IoError};
+use crate::pipeline::driver::{manifest_entry, publish, Episodes, Keep, Read};
 use crate::pipeline::labels::StageError;
-use crate::pipeline::progress;
 use crate::pipeline::report::RunReport;
-use crate::pipeline::shard::{self, Shard};
+use crate::pipeline::shard;
+use crate::pipeline::stage::{by_name, Outcome, StageConfig, StageCtx};
 use crate::render::Renderer;
 use crate::replay::replay;
 use crate::scene::sizes::SizeTable;
@@ -44,36 +45,99 @@ pub enum Steps {
     All,
 }
 
+impl std::fmt::Display for Steps {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Steps::Nav => "nav",
+            Steps::All => "all",
+        })
+    }
+}
+
 /// A validated `panoramas` configuration.
+#[derive(serde::Serialize)]
 pub struct PanoramasConfig {
     /// json_2.1.0 root.
     pub data: PathBuf,
     /// Layouts folder.
     pub layouts: PathBuf,
     /// Output root.
+    #[serde(skip)]
     pub out: PathBuf,
     /// Task filter.
+    #[serde(serialize_with = "by_name")]
     pub task: TaskFilter,
     /// Splits (`None`: all present).
     pub splits: Option<Vec<String>>,
     /// Which steps.
+    #[serde(serialize_with = "by_name")]
     pub steps: Steps,
     /// The renderer.
+    #[serde(serialize_with = "renderer_name")]
     pub renderer: Box<dyn Renderer>,
     /// The detector.
+    #[serde(serialize_with = "detector_name")]
     pub detector: Box<dyn Detector>,
-    /// The proxy's size table.
+    /// The proxy's size table (its source line).
+    #[serde(rename = "size_table", serialize_with = "size_source")]
     pub sizes: SizeTable,
-    /// Worker threads.
-    pub jobs: usize,
+    /// The file the size table was read from (`None`: the committed one).
+    #[serde(rename = "sizes")]
+    pub sizes_file: Option<PathBuf>,
     /// Episodes per shard.
     pub episodes_per_shard: usize,
-    /// Progress bar.
-    pub progress: bool,
     /// Write one MCAP per episode under `OUT/frames/<split>/`.
+    #[serde(rename = "frames", serialize_with = "frames_name")]
     pub frames_mcap: bool,
-    /// Process only this shard of the episodes.
-    pub shard: Option<Shard>,
+}
+
+#[allow(clippy::borrowed_box)]
+fn renderer_name<S: serde::Serializer>(r: &Box<dyn Renderer>, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str(r.name())
+}
+
+#[allow(clippy::borrowed_box)]
+fn detector_name<S: serde::Serializer>(d: &Box<dyn Detector>, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str(d.name())
+}
+
+fn size_source<S: serde::Serializer>(t: &SizeTable, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str(&t.source)
+}
+
+fn frames_name<S: serde::Serializer>(mcap: &bool, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str(if *mcap { "mcap" } else { "none" })
+}
+
+impl StageConfig for PanoramasConfig {
+    const COMMAND: &'static str = "panoramas";
+    const SHARDABLE: bool = true;
+    const OUTPUTS: &'static [(&'static str, &'static str)] = &[
+        ("panoramas", "Parquet: detections per (step, view)"),
+        ("frames", "MCAP per episode: open in Foxglove"),
+    ];
+
+    fn inputs(&self) -> Vec<(&'static str, &Path)> {
+        let mut v = vec![
+            ("--data", self.data.as_path()),
+            ("--layouts", &self.layouts),
+        ];
+        v.extend(self.sizes_file.as_deref().map(|p| ("--sizes", p)));
+        v
+    }
+    fn out(&self) -> &Path {
+        &self.out
+    }
+    fn writes(&self, output: &str) -> bool {
+        output != "frames" || self.frames_mcap
+    }
+    fn run(&self, ctx: &StageCtx) -> anyhow::Result<Outcome> {
+        let s = run(self, ctx)?;
+        Ok(Outcome {
+            entry: s.entry.clone(),
+            ..Outcome::of_report(&s.report, s.text()).with_files(&self.out, &s.outputs)
+        })
+    }
 }
 
 /// One view's row.
@@ -146,7 +210,7 @@ pub fn episode_views(
 }
 
 /// The rows as a `panoramas` batch.
-pub fn views_batch(split: &str, task_id: &str, rows: &[ViewRow]) -> RecordBatch {
+pub fn views_batch(split: &str, task_id: &str, rows: &[ViewRow]) -> Result<RecordBatch, IoError> {
     let dets: Vec<&Detection> = rows.iter().flat_map(|r| &r.detections).collect();
     let fields = schema::detection_fields();
     let children: Vec<ArrayRef> = vec![
@@ -180,20 +244,12 @@ pub fn views_batch(split: &str, task_id: &str, rows: &[ViewRow]) -> RecordBatch 
         Arc::new(Int32Array::from_iter_values(rows.iter().map(|r| r.horizon))),
         Arc::new(list),
     ];
-    RecordBatch::try_new(schema::panoramas(), cols).expect("panorama columns match the schema")
+    schema::batch("panoramas", schema::panoramas(), cols)
 }
 
-enum Work {
-    /// The file is not a valid episode.
-    Invalid(Rejection),
-    /// A valid episode (it claims its task_id) rejected or skipped.
-    Rejected(String, Rejection),
-    /// Rendered: task_id, rows, views, the MCAP written (path relative to
-    /// `OUT`, sha256).
-    Done(String, RecordBatch, usize, Option<OutputFile>),
-    /// Writing the frames failed: the stage stops.
-    Io(IoError),
-}
+/// A rendered episode: its rows, views, and the MCAP written (path
+/// relative to `OUT`, sha256); or the write error that stops the stage.
+type Work = Result<Option<(RecordBatch, usize, Option<OutputFile>)>, IoError>;
 
 /// The MCAP file of every episode of the data tree, relative to `OUT`:
 /// `frames/<split>/<trial>.mcap`, and where two trial folders of a split
@@ -263,79 +319,68 @@ fn work(
     rel: &str,
     cfg: &PanoramasConfig,
     plans: &FloorPlans,
-    staging_root: Option<&std::path::Path>,
-) -> Work {
+    staging_root: Option<&Path>,
+) -> Read<Work> {
     let ep = match read_episode_full(r) {
-        Err(e) => return Work::Invalid(e),
+        Err(e) => return Read::invalid(e, Ok(None)),
         Ok(Parsed::NoPlan { task_id, .. }) => {
-            return Work::Rejected(task_id, Rejection::expected(Reason::NoPlan))
+            return Read::rejected(task_id, Rejection::expected(Reason::NoPlan), Ok(None))
         }
         Ok(Parsed::Episode(ep)) => ep,
     };
+    let rejected =
+        |reason, detail| Read::rejected(ep.task_id.clone(), Rejection { reason, detail }, Ok(None));
     if !cfg.task.keeps(&ep.task_type) {
-        return Work::Rejected(ep.task_id, Rejection::expected(Reason::TaskFilter));
+        return rejected(Reason::TaskFilter, String::new());
     }
     let fp = plans.get(&ep.floor_plan);
     let (layout, receptacles) = match fp.as_ref() {
         Ok(v) => v,
-        Err(e) => {
-            return Work::Rejected(
-                ep.task_id.clone(),
-                Rejection {
-                    reason: Reason::BadLayout,
-                    detail: e.clone(),
-                },
-            )
-        }
+        Err(e) => return rejected(Reason::BadLayout, e.clone()),
     };
     let scene = match assemble(&ep, receptacles, layout, &cfg.sizes) {
         Ok(s) => s,
-        Err(e) => {
-            return Work::Rejected(
-                ep.task_id.clone(),
-                Rejection {
-                    reason: Reason::BadField,
-                    detail: e,
-                },
-            )
-        }
+        Err(e) => return rejected(Reason::BadField, e),
     };
+    Read::done(
+        ep.task_id.clone(),
+        render_episode(r, rel, &ep, cfg, scene, staging_root),
+    )
+}
+
+/// The views of one episode and, with `staging_root`, its MCAP.
+fn render_episode(
+    r: &EpisodeRef,
+    rel: &str,
+    ep: &Episode,
+    cfg: &PanoramasConfig,
+    scene: crate::scene::Scene,
+    staging_root: Option<&Path>,
+) -> Work {
     let mut mcap = match staging_root {
-        Some(root) => {
-            match crate::pipeline::mcap::EpisodeMcap::create(&root.join(rel), mcap_info(r, &ep)) {
-                Ok(m) => Some(m),
-                Err(e) => return Work::Io(e),
-            }
-        }
+        Some(root) => Some(crate::pipeline::mcap::EpisodeMcap::create(
+            &root.join(rel),
+            mcap_info(r, ep),
+        )?),
         None => None,
     };
-    let rows = match episode_views(&ep, cfg, scene, mcap.as_mut()) {
-        Ok(rows) => rows,
-        Err(e) => return Work::Io(e),
-    };
+    let rows = episode_views(ep, cfg, scene, mcap.as_mut())?;
     let mut frames = None;
     if let (Some(m), Some(root)) = (mcap, staging_root) {
-        if let Err(e) = m.finish() {
-            return Work::Io(e);
-        }
+        m.finish()?;
         let path = root.join(rel);
-        match std::fs::read(&path) {
-            Ok(bytes) => {
-                frames = Some(OutputFile {
-                    path: rel.to_string(),
-                    rows: rows.len() as u64,
-                    sha256: crate::io::parquet::sha256_hex(&bytes),
-                })
-            }
-            Err(e) => return Work::Io(IoError::file(&path, e)),
-        }
+        let bytes = std::fs::read(&path).map_err(|e| IoError::file(&path, e))?;
+        frames = Some(OutputFile {
+            path: rel.to_string(),
+            rows: rows.len() as u64,
+            sha256: crate::io::parquet::sha256_hex(&bytes),
+        });
     }
-    Work::Done(
-        ep.task_id.clone(),
-        views_batch(&r.split, &ep.task_id, &rows),
+    Ok(Some((
+        views_batch(&r.split, &ep.task_id, &rows)?,
         rows.len(),
         frames,
-    )
+    )))
 }
 
 /// What the stage did.
@@ -352,63 +397,70 @@ pub struct PanoramasSummary {
     pub entry: serde_json::Value,
 }
 
+impl PanoramasSummary {
+    /// The line printed after a run.
+    pub fn text(&self) -> String {
+        let r = &self.report;
+        format!(
+            "panoramas: read {} episodes, wrote {} ({} views, {:.0} views/s) in {:.2} s; skipped {}; rejected {} ({})",
+            r.read,
+            r.written,
+            self.views,
+            self.views as f64 / self.seconds.max(1e-9),
+            self.seconds,
+            RunReport::counts_text(&r.skipped),
+            r.rejected.values().sum::<u64>(),
+            RunReport::counts_text(&r.rejected),
+        )
+    }
+}
+
 /// Runs the stage.
-pub fn run(cfg: &PanoramasConfig) -> Result<PanoramasSummary, StageError> {
+pub fn run(cfg: &PanoramasConfig, ctx: &StageCtx) -> Result<PanoramasSummary, StageError> {
     let start = Instant::now();
-    let all = list_episodes(&cfg.data, cfg.splits.as_deref())?;
-    let (refs, mut first) = shard::select(&all, cfg.shard, cfg.jobs, &shard::keeps_task(&cfg.task));
-    let names = frames_names(&all);
+    let episodes = Episodes::new(
+        "panoramas",
+        &cfg.data,
+        cfg.splits.as_deref(),
+        Keep::Task(&cfg.task),
+    );
+    let all = episodes.list()?;
+    let names: HashMap<PathBuf, String> = frames_names(&all)
+        .into_iter()
+        .map(|(p, n)| (p.to_path_buf(), n))
+        .collect();
     std::fs::create_dir_all(&cfg.out).map_err(|e| IoError::file(&cfg.out, e))?;
-    let staging = Staging::new(&cfg.out, &shard::stage_dir("panoramas", cfg.shard))?;
+    let staging = Staging::new(&cfg.out, &shard::stage_dir("panoramas", ctx.shard))?;
     let mut writer = ShardedWriter::new(
         &staging.table_dir("panoramas"),
         "panoramas",
         schema::panoramas(),
         cfg.episodes_per_shard,
     )?
-    .with_shard(cfg.shard.map(|s| s.suffix()));
+    .with_shard(ctx.shard.map(|s| s.suffix()));
     let plans = FloorPlans::new(&cfg.layouts);
     // The MCAPs go to <staging>/frames/<split>/<trial>.mcap.
-    let staging_root = staging.table_dir("panoramas");
-    let staging_root = staging_root.parent().expect("a staging folder");
+    let staging_root = staging.table_dir("frames");
+    let staging_root = staging_root.parent().unwrap_or(&cfg.out);
     let frames_root = cfg.frames_mcap.then_some(staging_root);
-    let pb = progress::bar(refs.len() as u64, "panoramas", cfg.progress);
     let mut report = RunReport::default();
     let mut frames = Vec::new();
     let mut views = 0u64;
-    let mut index = 0;
-    ordered_map(
-        refs,
-        cfg.jobs,
-        |r| work(r, &names[r.path.as_path()], cfg, &plans, frames_root),
-        |w| -> Result<(), StageError> {
-            let r = &refs[index];
-            index += 1;
-            report.read += 1;
-            pb.inc(1);
-            let print = |line: String| pb.suspend(|| eprintln!("{line}"));
-            let claimed = match &w {
-                Work::Invalid(_) | Work::Io(_) => Ok(()),
-                Work::Rejected(id, _) | Work::Done(id, ..) => first.claim(id),
-            };
-            if let Err(e) = claimed {
-                report.record(&r.path, &e, print);
-                return Ok(());
-            }
-            match w {
-                Work::Invalid(e) | Work::Rejected(_, e) => report.record(&r.path, &e, print),
-                Work::Io(e) => return Err(e.into()),
-                Work::Done(_, batch, n, f) => {
-                    writer.write_episode(&batch)?;
-                    report.written += 1;
-                    views += n as u64;
-                    frames.extend(f);
-                }
+    let driven = episodes.drive(
+        all,
+        ctx,
+        &mut report,
+        |r| work(r, &names[&r.path], cfg, &plans, frames_root),
+        |c, report| {
+            if let Some((batch, n, f)) = c.work.transpose()?.flatten() {
+                writer.write_episode(&batch)?;
+                report.written += 1;
+                views += n as u64;
+                frames.extend(f);
             }
             Ok(())
         },
     )?;
-    pb.finish_and_clear();
     let mut outputs = writer.finish()?;
     let tables: &[&str] = if cfg.frames_mcap {
         std::fs::create_dir_all(staging.table_dir("frames"))
@@ -417,14 +469,15 @@ pub fn run(cfg: &PanoramasConfig) -> Result<PanoramasSummary, StageError> {
     } else {
         &["panoramas"]
     };
-    match cfg.shard {
+    match ctx.shard {
         None => staging.commit(tables)?,
         Some(sh) => {
             // This shard's episodes' MCAPs are replaced (removed when the
             // episode is now rejected); the other shards' stay.
-            let mine: HashSet<String> = refs
+            let mine: HashSet<String> = driven
+                .mine()
                 .iter()
-                .map(|r| names[r.path.as_path()]["frames/".len()..].to_string())
+                .map(|r| names[&r.path]["frames/".len()..].to_string())
                 .collect();
             staging.commit_merge(tables, &|table, f| {
                 if table == "frames" {
@@ -437,31 +490,12 @@ pub fn run(cfg: &PanoramasConfig) -> Result<PanoramasSummary, StageError> {
     }
     outputs.extend(frames);
     let seconds = start.elapsed().as_secs_f64();
-    let entry = json!({
-        "version": env!("CARGO_PKG_VERSION"),
-        "arguments": {
-            "data": cfg.data.display().to_string(),
-            "layouts": cfg.layouts.display().to_string(),
-            "task": cfg.task.name(),
-            "splits": cfg.splits,
-            "steps": if cfg.steps == Steps::Nav { "nav" } else { "all" },
-            "renderer": cfg.renderer.name(),
-            "detector": cfg.detector.name(),
-            "frames": if cfg.frames_mcap { "mcap" } else { "none" },
-            "size_table": cfg.sizes.source,
-            "jobs": cfg.jobs,
-            "shard": cfg.shard.map(|s| s.to_string()),
-        },
-        "seconds": seconds,
+    let extra = json!({
         "views": views,
         "views_per_second": views as f64 / seconds.max(1e-9),
-        "counts": report.to_json(),
-        "outputs": outputs,
     });
-    if cfg.shard.is_none() {
-        manifest::update_stage(&cfg.out, "panoramas", entry.clone())?;
-        crate::pipeline::card::refresh(&cfg.out);
-    }
+    let entry = manifest_entry(cfg, ctx, start, &report, &outputs, extra);
+    publish(cfg, ctx, &entry)?;
     Ok(PanoramasSummary {
         report,
         views,

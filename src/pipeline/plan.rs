@@ -24,108 +24,18 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-/// The stage commands a pipeline can run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Kind {
-    /// `alfred-prep panoramas`.
-    Panoramas,
-    /// `alfred-prep labels`.
-    Labels,
-    /// `alfred-prep rollouts`.
-    Rollouts,
-    /// `alfred-prep eval`.
-    Eval,
-    /// `alfred-prep show`.
-    Show,
-}
+use crate::pipeline::stage::Stage;
 
-impl Kind {
-    /// Every kind, for messages.
-    pub const ALL: [Kind; 5] = [
-        Kind::Panoramas,
-        Kind::Labels,
-        Kind::Rollouts,
-        Kind::Eval,
-        Kind::Show,
-    ];
-
-    /// The command name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Kind::Panoramas => "panoramas",
-            Kind::Labels => "labels",
-            Kind::Rollouts => "rollouts",
-            Kind::Eval => "eval",
-            Kind::Show => "show",
-        }
-    }
-
-    fn parse(s: &str) -> Option<Kind> {
-        Kind::ALL.into_iter().find(|k| k.name() == s)
-    }
-
-    /// Whether the stage works episode by episode and can be sharded
-    /// (`eval` and `show` need the whole dataset).
-    pub fn shardable(self) -> bool {
-        matches!(self, Kind::Panoramas | Kind::Labels | Kind::Rollouts)
-    }
-
-    /// The flags whose values are paths.
-    pub fn path_keys(self) -> &'static [&'static str] {
-        match self {
-            Kind::Panoramas => &["data", "layouts", "out", "sizes"],
-            Kind::Labels => &["data", "out", "panoramas"],
-            Kind::Rollouts => &["data", "layouts", "out"],
-            Kind::Eval => &["data", "layouts", "out", "grid", "rollouts"],
-            Kind::Show => &["data", "layouts", "out"],
-        }
-    }
-
-    /// The flags naming what the stage reads (fingerprinted).
-    pub fn input_keys(self) -> &'static [&'static str] {
-        match self {
-            Kind::Panoramas => &["data", "layouts", "sizes"],
-            Kind::Labels => &["data", "panoramas"],
-            Kind::Rollouts => &["data"],
-            Kind::Eval => &["data", "layouts", "grid", "rollouts"],
-            Kind::Show => &["data", "layouts"],
-        }
-    }
-
-    /// Where the stage writes, given its `--out` (and its flags): folders
-    /// or files. A later stage whose input lies in one depends on it.
-    pub fn output_paths(self, out: &Path, args: &[(String, Value)]) -> Vec<PathBuf> {
-        let has = |k: &str, v: &str| {
-            args.iter()
-                .any(|(key, val)| key == k && matches!(val, Value::Str(s) if s == v))
-        };
-        match self {
-            Kind::Panoramas => {
-                let mut v = vec![out.join("panoramas")];
-                if has("frames", "mcap") {
-                    v.push(out.join("frames"));
-                }
-                v
-            }
-            Kind::Labels => {
-                let with_examples = args.iter().any(|(k, _)| k == "panoramas");
-                crate::pipeline::labels::TABLES[..if with_examples { 4 } else { 3 }]
-                    .iter()
-                    .map(|t| out.join(t))
-                    .collect()
-            }
-            Kind::Rollouts | Kind::Show => vec![out.to_path_buf()],
-            Kind::Eval => [
-                "per_unit.parquet",
-                "metrics.json",
-                "metrics.md",
-                "metrics.png",
-            ]
-            .iter()
-            .map(|t| out.join(t))
-            .collect(),
-        }
-    }
+/// The stage commands a pipeline can name: the binary's registry, which
+/// owns the flags (the library never parses a command line).
+pub trait Commands {
+    /// Every stage command, for messages.
+    fn names(&self) -> Vec<&'static str>;
+    /// Whether `flag` of `command` takes a path (resolved against the
+    /// pipeline file's folder when relative).
+    fn is_path(&self, command: &str, flag: &str) -> bool;
+    /// A stage from its flags (`argv` without the program name).
+    fn parse(&self, command: &str, argv: &[String]) -> anyhow::Result<Box<dyn Stage>>;
 }
 
 /// A flag value after substitution.
@@ -140,14 +50,13 @@ pub enum Value {
 }
 
 /// One stage of a pipeline, resolved.
-#[derive(Debug, Clone)]
 pub struct StageSpec {
     /// Unique name (defaults to the command).
     pub name: String,
-    /// The command.
-    pub kind: Kind,
     /// Flags in file order, values resolved.
     pub args: Vec<(String, Value)>,
+    /// The stage they configure.
+    pub stage: Box<dyn Stage>,
 }
 
 impl StageSpec {
@@ -159,49 +68,34 @@ impl StageSpec {
         })
     }
 
-    /// Every path a list or string flag names.
-    pub fn values(&self, key: &str) -> Vec<&str> {
-        self.args
-            .iter()
-            .filter(|(k, _)| k == key)
-            .flat_map(|(_, v)| match v {
-                Value::Str(s) => vec![s.as_str()],
-                Value::List(l) => l.iter().map(String::as_str).collect(),
-                Value::Switch => vec![],
-            })
-            .collect()
-    }
-
-    /// The stage's `--out`.
-    pub fn out(&self) -> Option<PathBuf> {
-        self.get("out").map(PathBuf::from)
-    }
-
-    /// The command line (without the program name) for clap.
+    /// The command line (without the program name).
     pub fn argv(&self) -> Vec<String> {
-        let mut v = Vec::new();
-        for (k, val) in &self.args {
-            let flag = format!("--{}", k.replace('_', "-"));
-            match val {
-                Value::Str(s) => {
-                    v.push(flag);
-                    v.push(s.clone());
-                }
-                Value::Switch => v.push(flag),
-                Value::List(items) => {
-                    for s in items {
-                        v.push(flag.clone());
-                        v.push(s.clone());
-                    }
-                }
-            }
-        }
-        v
+        argv(&self.args)
     }
 }
 
+fn argv(args: &[(String, Value)]) -> Vec<String> {
+    let mut v = Vec::new();
+    for (k, val) in args {
+        let flag = format!("--{}", k.replace('_', "-"));
+        match val {
+            Value::Str(s) => {
+                v.push(flag);
+                v.push(s.clone());
+            }
+            Value::Switch => v.push(flag),
+            Value::List(items) => {
+                for s in items {
+                    v.push(flag.clone());
+                    v.push(s.clone());
+                }
+            }
+        }
+    }
+    v
+}
+
 /// A pipeline file, resolved.
-#[derive(Debug, Clone)]
 pub struct Pipeline {
     /// The file.
     pub file: PathBuf,
@@ -261,7 +155,11 @@ fn scalar(v: &toml::Value) -> Option<String> {
 
 impl Pipeline {
     /// Reads and resolves a pipeline file with `--set` overrides.
-    pub fn load(file: &Path, sets: &[(String, String)]) -> Result<Pipeline, String> {
+    pub fn load(
+        file: &Path,
+        sets: &[(String, String)],
+        commands: &dyn Commands,
+    ) -> Result<Pipeline, String> {
         let cwd = std::env::current_dir().map_err(|e| format!("working directory: {e}"))?;
         let file_abs = normalize(&cwd, file);
         let here = file_abs
@@ -364,20 +262,19 @@ impl Pipeline {
             let t = st
                 .as_table()
                 .ok_or_else(|| err(format!("stage {}: not a table", i + 1)))?;
+            let names = commands.names().join(", ");
             let run = t.get("run").and_then(|v| v.as_str()).ok_or_else(|| {
                 err(format!(
-                    "stage {}: missing run = \"...\" (one of {})",
+                    "stage {}: missing run = \"...\" (one of {names})",
                     i + 1,
-                    Kind::ALL.map(Kind::name).join(", ")
                 ))
             })?;
-            let kind = Kind::parse(run).ok_or_else(|| {
-                err(format!(
-                    "stage {}: unknown command '{run}' (one of {})",
+            if !commands.names().contains(&run) {
+                return Err(err(format!(
+                    "stage {}: unknown command '{run}' (one of {names})",
                     i + 1,
-                    Kind::ALL.map(Kind::name).join(", ")
-                ))
-            })?;
+                )));
+            }
             let name = match t.get("id") {
                 Some(v) => v
                     .as_str()
@@ -405,12 +302,12 @@ impl Pipeline {
                 if k == "run" || k == "id" {
                     continue;
                 }
-                if k == "shard" || k == "jobs" {
+                if k == "shard" || k == "jobs" || k == "quiet" {
                     return Err(ctx(format!(
                         "'{k}' is given to `alfred-prep run` (--{k}), not in the file"
                     )));
                 }
-                let is_path = kind.path_keys().contains(&k.as_str());
+                let is_path = commands.is_path(run, k);
                 let resolve = |s: &str| -> Result<String, String> {
                     let (value, leading) = substitute(s, &lookup).map_err(&ctx)?;
                     if !is_path || value.is_empty() {
@@ -440,7 +337,10 @@ impl Pipeline {
                 };
                 args.push((k.clone(), value));
             }
-            stages.push(StageSpec { name, kind, args });
+            let stage = commands
+                .parse(run, &argv(&args))
+                .map_err(|e| ctx(format!("{e:#}\n(nothing was run)")))?;
+            stages.push(StageSpec { name, args, stage });
         }
         let out_var = &vars["out"];
         let out = normalize(&out_var.base, Path::new(&out_var.value));
@@ -456,6 +356,38 @@ impl Pipeline {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A registry of one command, `labels`, whose path flags are `data`,
+    /// `out` and `panoramas`.
+    struct Fake;
+
+    impl Commands for Fake {
+        fn names(&self) -> Vec<&'static str> {
+            vec!["labels"]
+        }
+        fn is_path(&self, _: &str, flag: &str) -> bool {
+            matches!(flag, "data" | "out" | "panoramas")
+        }
+        fn parse(&self, _: &str, argv: &[String]) -> anyhow::Result<Box<dyn Stage>> {
+            let get = |f: &str| {
+                argv.iter()
+                    .position(|a| a == f)
+                    .map(|i| PathBuf::from(&argv[i + 1]))
+            };
+            Ok(Box::new(crate::pipeline::labels::LabelsConfig {
+                data: get("--data").unwrap_or_default(),
+                out: get("--out").unwrap_or_default(),
+                task: crate::alfred::task::TaskFilter::All,
+                splits: None,
+                episodes_per_shard: 1000,
+                panoramas: get("--panoramas"),
+            }))
+        }
+    }
+
+    fn load(p: &Path, sets: &[(String, String)]) -> Result<Pipeline, String> {
+        Pipeline::load(p, sets, &Fake)
+    }
 
     fn write(dir: &Path, text: &str) -> PathBuf {
         let p = dir.join("p.toml");
@@ -482,10 +414,9 @@ data = "${data}"
 out = "${out}"
 panoramas = "${pan}"
 task = "${task}"
-quiet = true
 "#,
         );
-        let pl = Pipeline::load(&p, &[]).unwrap();
+        let pl = load(&p, &[]).unwrap();
         let here = normalize(&std::env::current_dir().unwrap(), d.path());
         let s = &pl.stages[0];
         assert_eq!(s.name, "labels");
@@ -503,16 +434,17 @@ quiet = true
         );
         assert_eq!(s.get("task").unwrap(), "stack_and_place");
         assert_eq!(pl.out, here.parent().unwrap().join("out"));
-        assert!(s.argv().contains(&"--quiet".to_string()));
+        assert!(s.argv().contains(&"--task".to_string()));
+        assert_eq!(s.stage.out(), pl.out.as_path());
 
         // --set values resolve against the working directory.
-        let pl = Pipeline::load(&p, &[("out".into(), "/elsewhere/o".into())]).unwrap();
+        let pl = load(&p, &[("out".into(), "/elsewhere/o".into())]).unwrap();
         assert_eq!(pl.stages[0].get("out").unwrap(), "/elsewhere/o");
         assert_eq!(
             pl.stages[0].get("panoramas").unwrap(),
             "/elsewhere/o/panoramas"
         );
-        let pl = Pipeline::load(&p, &[("out".into(), "rel".into())]).unwrap();
+        let pl = load(&p, &[("out".into(), "rel".into())]).unwrap();
         let cwd = std::env::current_dir().unwrap();
         assert_eq!(pl.out, normalize(&cwd, Path::new("rel")));
     }
@@ -530,16 +462,17 @@ quiet = true
             ("[vars]\nlayouts = \"l\"\nout = \"o\"\n[[stage]]\nrun = \"labels\"\n".to_string(), "must declare 'data'"),
             ("[vars]\ndata = \"${out}\"\nlayouts = \"l\"\nout = \"${data}\"\n[[stage]]\nrun = \"labels\"\n".to_string(), "cycle"),
             (format!("{base}[[stage]]\nrun = \"labels\"\njobs = 3\n"), "--jobs"),
+            (format!("{base}[[stage]]\nrun = \"labels\"\nquiet = true\n"), "--quiet"),
             ("[vars\n".to_string(), "p.toml"),
         ];
         for (text, want) in cases {
             let p = write(d.path(), &text);
-            let e = Pipeline::load(&p, &[]).unwrap_err();
+            let e = load(&p, &[]).err().unwrap();
             assert!(e.contains(want), "{e} should say {want}");
             assert!(e.contains("p.toml"), "{e} should name the file");
         }
         let p = write(d.path(), &format!("{base}[[stage]]\nrun = \"labels\"\n"));
-        let e = Pipeline::load(&p, &[("dta".into(), "x".into())]).unwrap_err();
+        let e = load(&p, &[("dta".into(), "x".into())]).err().unwrap();
         assert!(e.contains("--set dta: no such variable"), "{e}");
     }
 }

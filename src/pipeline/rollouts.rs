@@ -1,15 +1,19 @@
 //! The `rollouts` stage: reference rollouts from simple policies, so the
 //! metrics can be checked against known answers (SPEC section 5).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-use crate::alfred::source::{list_episodes, ordered_map, read_episode};
+use serde_json::json;
+
+use crate::alfred::source::read_episode;
 use crate::alfred::traj::{Episode, Parsed};
 use crate::eval::rollout::{to_line, Mode, Rollout};
-use crate::io::{write_atomic_in, IoError};
+use crate::io::write_atomic_in;
+use crate::pipeline::driver::{Episodes, Keep, Read};
 use crate::pipeline::labels::StageError;
 use crate::pipeline::report::RunReport;
-use crate::pipeline::shard::{self, Shard};
+use crate::pipeline::shard::Shard;
+use crate::pipeline::stage::{by_name, MergeBy, Outcome, Stage, StageConfig, StageCtx};
 use crate::replay::subgoal_spans;
 
 /// A reference policy.
@@ -46,38 +50,72 @@ impl Policy {
     }
 }
 
+impl std::fmt::Display for Policy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Policy::Expert => f.write_str("expert"),
+            Policy::Truncate(k) => write!(f, "truncate:{k}"),
+            Policy::Stop => f.write_str("stop"),
+        }
+    }
+}
+
 /// A validated `rollouts` configuration.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize)]
 pub struct RolloutsConfig {
     /// json_2.1.0 root.
     pub data: PathBuf,
     /// Splits to read (`None`: all present).
     pub splits: Option<Vec<String>>,
     /// Policy.
+    #[serde(serialize_with = "by_name")]
     pub policy: Policy,
     /// `subgoal`, `teacher_forced` or both: per episode, the records of
     /// each mode in this order.
+    #[serde(serialize_with = "mode_names")]
     pub modes: Vec<Mode>,
-    /// Output JSON Lines file.
+    /// Output JSON Lines file (a shard writes a shard-suffixed one beside it).
+    #[serde(skip)]
     pub out: PathBuf,
-    /// Worker threads.
-    pub jobs: usize,
-    /// Process only this shard of the episodes; the file name gets the
-    /// shard suffix (`expert.shard-00001-of-00004.jsonl`).
-    pub shard: Option<Shard>,
-    /// Where the temporary file goes (default: beside the output).
-    pub tmp_dir: Option<PathBuf>,
-    /// A progress bar.
-    pub progress: bool,
+}
+
+fn mode_names<S: serde::Serializer>(modes: &[Mode], s: S) -> Result<S::Ok, S::Error> {
+    s.collect_seq(modes.iter().map(|m| m.as_str()))
+}
+
+impl StageConfig for RolloutsConfig {
+    const COMMAND: &'static str = "rollouts";
+    const SHARDABLE: bool = true;
+    const MERGE_BY: MergeBy = MergeBy::Concatenate;
+    const ONE_FILE: bool = true;
+    const OUTPUTS: &'static [(&'static str, &'static str)] = &[("", "JSON Lines rollouts")];
+
+    fn inputs(&self) -> Vec<(&'static str, &Path)> {
+        vec![("--data", self.data.as_path())]
+    }
+    fn out(&self) -> &Path {
+        &self.out
+    }
+    fn run(&self, ctx: &StageCtx) -> anyhow::Result<Outcome> {
+        let (report, n) = run(self, ctx)?;
+        let file = self.out_file(ctx.shard);
+        let summary = format!(
+            "rollouts: {n} records from {} episodes to {}",
+            report.written,
+            file.display()
+        );
+        Ok(Outcome {
+            entry: json!({"records": n, "counts": report.to_json()}),
+            outputs: vec![(file, None)],
+            ..Outcome::of_report(&report, summary)
+        })
+    }
 }
 
 impl RolloutsConfig {
-    /// The file this run writes.
-    pub fn out_file(&self) -> PathBuf {
-        match self.shard {
-            Some(s) => s.path(&self.out),
-            None => self.out.clone(),
-        }
+    /// The file a run in `shard` writes.
+    pub fn out_file(&self, shard: Option<Shard>) -> PathBuf {
+        Stage::out_file(self, shard)
     }
 }
 
@@ -118,46 +156,40 @@ pub fn episode_rollouts(ep: &Episode, policy: Policy, mode: Mode) -> Vec<Rollout
 }
 
 /// Runs the stage; returns the report and the number of records.
-pub fn run(cfg: &RolloutsConfig) -> Result<(RunReport, usize), StageError> {
-    let all = list_episodes(&cfg.data, cfg.splits.as_deref())?;
-    let (refs, mut first) = shard::select(&all, cfg.shard, cfg.jobs, &|p| {
-        matches!(p, Parsed::Episode(_))
-    });
+pub fn run(cfg: &RolloutsConfig, ctx: &StageCtx) -> Result<(RunReport, usize), StageError> {
+    let episodes = Episodes::new("rollouts", &cfg.data, cfg.splits.as_deref(), Keep::WithPlan);
     let mut text = String::new();
     let mut n = 0;
     let mut report = RunReport::default();
-    let pb = crate::pipeline::progress::bar(refs.len() as u64, "rollouts", cfg.progress);
-    ordered_map(
-        refs,
-        cfg.jobs,
-        |r| read_episode(r).map(|p| (p.task_id().to_string(), p)),
-        |res| -> Result<(), StageError> {
-            let path = &refs[report.read as usize].path;
-            report.read += 1;
-            pb.inc(1);
-            let parsed = res.and_then(|(id, p)| first.claim(&id).map(|()| p));
-            match parsed {
-                Ok(Parsed::Episode(ep)) => {
-                    let rs: Vec<Rollout> = cfg
-                        .modes
-                        .iter()
-                        .flat_map(|&m| episode_rollouts(&ep, cfg.policy, m))
-                        .collect();
-                    report.written += u64::from(!rs.is_empty());
-                    for r in rs {
-                        text.push_str(&to_line(&r));
-                        text.push('\n');
-                        n += 1;
-                    }
+    episodes.drive(
+        episodes.list()?,
+        ctx,
+        &mut report,
+        |r| match read_episode(r) {
+            Err(e) => Read::invalid(e, None),
+            Ok(p) => Read::done(p.task_id().to_string(), Some(p)),
+        },
+        |c, report| {
+            if let Some(Some(Parsed::Episode(ep))) = c.work {
+                let rs: Vec<Rollout> = cfg
+                    .modes
+                    .iter()
+                    .flat_map(|&m| episode_rollouts(&ep, cfg.policy, m))
+                    .collect();
+                report.written += u64::from(!rs.is_empty());
+                for r in rs {
+                    text.push_str(&to_line(&r));
+                    text.push('\n');
+                    n += 1;
                 }
-                Ok(Parsed::NoPlan { .. }) => {}
-                Err(e) => report.record(path, &e, |line| pb.suspend(|| eprintln!("{line}"))),
             }
             Ok(())
         },
     )?;
-    pb.finish_and_clear();
-    write_atomic_in(&cfg.out_file(), text.as_bytes(), cfg.tmp_dir.as_deref())
-        .map_err(|e: IoError| StageError::Io(e))?;
+    write_atomic_in(
+        &cfg.out_file(ctx.shard),
+        text.as_bytes(),
+        ctx.tmp_dir.as_deref(),
+    )?;
     Ok((report, n))
 }

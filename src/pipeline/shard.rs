@@ -9,7 +9,6 @@
 use std::collections::HashSet;
 
 use crate::alfred::source::{ordered_map, read_episode, EpisodeRef};
-use crate::alfred::task::TaskFilter;
 use crate::alfred::traj::{Parsed, Reason, Rejection};
 
 pub use crate::io::shard::Shard;
@@ -53,14 +52,14 @@ impl FirstWins {
 /// a plan) and the task ids before its range, so its range is balanced and a
 /// duplicate whose first copy lies in an earlier shard is rejected exactly as
 /// in an unsharded run.
-pub fn select<'a>(
-    all: &'a [EpisodeRef],
+pub fn select(
+    all: &[EpisodeRef],
     shard: Option<Shard>,
     jobs: usize,
     keeps: &(dyn Fn(&Parsed) -> bool + Sync),
-) -> (&'a [EpisodeRef], FirstWins) {
+) -> (std::ops::Range<usize>, FirstWins) {
     let Some(shard) = shard else {
-        return (all, FirstWins::default());
+        return (0..all.len(), FirstWins::default());
     };
     let mut info: Vec<Option<(String, bool)>> = Vec::with_capacity(all.len());
     let _ = ordered_map(
@@ -87,13 +86,7 @@ pub fn select<'a>(
     for (id, _) in info[..range.start].iter().flatten() {
         let _ = first.claim(id);
     }
-    (&all[range], first)
-}
-
-/// `keeps` for a stage with a task filter: valid episodes with a plan whose
-/// task type passes.
-pub fn keeps_task(task: &TaskFilter) -> impl Fn(&Parsed) -> bool + Sync + '_ {
-    move |p| matches!(p, Parsed::Episode(ep) if task.keeps(&ep.task_type))
+    (range, first)
 }
 
 #[cfg(test)]

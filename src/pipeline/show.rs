@@ -1,7 +1,7 @@
 //! `show`: the eight views of one step side by side with their boxes,
 //! class labels and the goal direction — the picture a person checks first.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use image::{Rgb, RgbImage};
 
@@ -15,6 +15,7 @@ use crate::io::draw::{outline, png_bytes, rect, text, text_width};
 use crate::io::write_atomic_in;
 use crate::pipeline::labels::StageError;
 use crate::pipeline::panoramas::VIEWS;
+use crate::pipeline::stage::{Outcome, StageConfig, StageCtx};
 use crate::render::proxy::{class_color, ProxyRenderer};
 use crate::render::{Renderer, SIZE};
 use crate::replay::{goal_angle, goal_poses, replay};
@@ -23,6 +24,7 @@ use crate::scene::state::EpisodeScene;
 use crate::scene::{assemble, FloorPlans};
 
 /// A validated `show` configuration.
+#[derive(serde::Serialize)]
 pub struct ShowConfig {
     /// json_2.1.0 root.
     pub data: PathBuf,
@@ -33,11 +35,43 @@ pub struct ShowConfig {
     /// The step.
     pub t: usize,
     /// Output PNG.
+    #[serde(skip)]
     pub out: PathBuf,
-    /// Size table.
+    /// Size table (its source line).
+    #[serde(rename = "size_table", serialize_with = "size_source")]
     pub sizes: SizeTable,
-    /// Where the temporary file goes (default: beside the output).
-    pub tmp_dir: Option<PathBuf>,
+}
+
+fn size_source<S: serde::Serializer>(t: &SizeTable, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str(&t.source)
+}
+
+impl StageConfig for ShowConfig {
+    const COMMAND: &'static str = "show";
+    const SHARDABLE: bool = false;
+    const ONE_FILE: bool = true;
+    const OUTPUTS: &'static [(&'static str, &'static str)] =
+        &[("", "the eight views of one step, boxes and goal arrow")];
+
+    fn inputs(&self) -> Vec<(&'static str, &Path)> {
+        vec![
+            ("--data", self.data.as_path()),
+            ("--layouts", &self.layouts),
+        ]
+    }
+    fn out(&self) -> &Path {
+        &self.out
+    }
+    fn run(&self, ctx: &StageCtx) -> anyhow::Result<Outcome> {
+        run(self, ctx)?;
+        Ok(Outcome {
+            exit_code: crate::pipeline::report::EXIT_OK,
+            counts: [1, 1, 0],
+            summary: format!("show: wrote {}", self.out.display()),
+            entry: serde_json::Value::Null,
+            outputs: vec![(self.out.clone(), None)],
+        })
+    }
 }
 
 /// Errors of `show` beyond the stage's.
@@ -194,9 +228,9 @@ pub fn picture(
 }
 
 /// Runs `show`.
-pub fn run(cfg: &ShowConfig) -> Result<(), ShowError> {
+pub fn run(cfg: &ShowConfig, ctx: &StageCtx) -> Result<(), ShowError> {
     let ep = find(cfg)?;
     let png = picture(&ep, cfg.t, &cfg.layouts, &cfg.sizes)?;
-    write_atomic_in(&cfg.out, &png, cfg.tmp_dir.as_deref()).map_err(StageError::from)?;
+    write_atomic_in(&cfg.out, &png, ctx.tmp_dir.as_deref()).map_err(StageError::from)?;
     Ok(())
 }

@@ -1,0 +1,225 @@
+//! The episode driver every episode stage runs on: list the episodes, take
+//! this shard's range, map a worker over them in parallel with a progress
+//! bar, hand the results back in path order with the "first task_id wins"
+//! claim applied and rejections recorded, and at the end write the stage's
+//! manifest entry from its serialised config. A stage is its per-episode
+//! worker and what it does with each result.
+
+use std::path::Path;
+use std::time::Instant;
+
+use serde_json::{json, Value};
+
+use crate::alfred::source::{list_episodes, ordered_map, EpisodeRef};
+use crate::alfred::task::TaskFilter;
+use crate::alfred::traj::{Parsed, Rejection};
+use crate::io::manifest;
+use crate::io::parquet::OutputFile;
+use crate::pipeline::labels::StageError;
+use crate::pipeline::report::RunReport;
+use crate::pipeline::shard;
+use crate::pipeline::stage::{Stage, StageCtx};
+
+/// What a worker made of one episode file.
+pub struct Read<W> {
+    /// The task_id a valid file claims (whatever happens to the episode
+    /// afterwards: filtered, no plan, bad layout); `None` for an invalid
+    /// file.
+    pub task_id: Option<String>,
+    /// The skip or rejection to record, if any.
+    pub rejection: Option<Rejection>,
+    /// The stage's own result.
+    pub work: W,
+}
+
+impl<W> Read<W> {
+    /// A file that is not a valid episode.
+    pub fn invalid(e: Rejection, work: W) -> Self {
+        Read {
+            task_id: None,
+            rejection: Some(e),
+            work,
+        }
+    }
+
+    /// A valid episode the stage skips or rejects.
+    pub fn rejected(task_id: String, e: Rejection, work: W) -> Self {
+        Read {
+            task_id: Some(task_id),
+            rejection: Some(e),
+            work,
+        }
+    }
+
+    /// A valid episode the stage made something of.
+    pub fn done(task_id: String, work: W) -> Self {
+        Read {
+            task_id: Some(task_id),
+            rejection: None,
+            work,
+        }
+    }
+}
+
+/// One result as the stage's sink sees it, in path order.
+pub struct Claimed<'a, W> {
+    /// The file.
+    pub episode: &'a EpisodeRef,
+    /// The task_id the file claims (valid files).
+    pub task_id: Option<String>,
+    /// The skip or rejection recorded for it (`duplicate_task_id` when an
+    /// earlier episode holds its task_id).
+    pub rejection: Option<Rejection>,
+    /// The worker's result; `None` for a duplicate, which is dropped.
+    pub work: Option<W>,
+}
+
+/// Which valid episodes a stage keeps (the shards are balanced by them).
+#[derive(Debug, Clone, Copy)]
+pub enum Keep<'a> {
+    /// Episodes with a plan whose task type passes the filter.
+    Task(&'a TaskFilter),
+    /// Every episode with a plan.
+    WithPlan,
+}
+
+impl Keep<'_> {
+    fn keeps(&self, p: &Parsed) -> bool {
+        match (self, p) {
+            (Keep::Task(t), Parsed::Episode(ep)) => t.keeps(&ep.task_type),
+            (Keep::WithPlan, Parsed::Episode(_)) => true,
+            (_, Parsed::NoPlan { .. }) => false,
+        }
+    }
+}
+
+/// An episode stage's run over the episodes of `data`.
+pub struct Episodes<'a> {
+    /// The stage's name (progress bar).
+    pub name: &'static str,
+    /// The data root.
+    pub data: &'a Path,
+    /// Splits (`None`: every split present).
+    pub splits: Option<&'a [String]>,
+    /// Which valid episodes the stage keeps.
+    pub keep: Keep<'a>,
+}
+
+/// What a drive went over.
+pub struct Driven {
+    /// Every episode of the tree (shards name files from the whole list).
+    pub all: Vec<EpisodeRef>,
+    /// This shard's range of `all`.
+    pub range: std::ops::Range<usize>,
+}
+
+impl Driven {
+    /// This shard's episodes.
+    pub fn mine(&self) -> &[EpisodeRef] {
+        &self.all[self.range.clone()]
+    }
+}
+
+impl<'a> Episodes<'a> {
+    /// The run of stage `name` over `splits` of `data`.
+    pub fn new(
+        name: &'static str,
+        data: &'a Path,
+        splits: Option<&'a [String]>,
+        keep: Keep<'a>,
+    ) -> Self {
+        Episodes {
+            name,
+            data,
+            splits,
+            keep,
+        }
+    }
+
+    /// Lists every episode of the tree (a stage that names files from the
+    /// whole list, so every shard names them alike, looks at it first).
+    pub fn list(&self) -> Result<Vec<EpisodeRef>, StageError> {
+        Ok(list_episodes(self.data, self.splits)?)
+    }
+
+    /// Maps `work` over this shard's episodes of `all` and hands each
+    /// result to `sink` in path order, with the claim applied and the
+    /// rejection recorded in `report`.
+    pub fn drive<W: Send>(
+        &self,
+        all: Vec<EpisodeRef>,
+        ctx: &StageCtx,
+        report: &mut RunReport,
+        work: impl Fn(&EpisodeRef) -> Read<W> + Sync + Send,
+        mut sink: impl FnMut(Claimed<'_, W>, &mut RunReport) -> Result<(), StageError>,
+    ) -> Result<Driven, StageError> {
+        let keep = self.keep;
+        let (range, mut first) = shard::select(&all, ctx.shard, ctx.jobs, &move |p| keep.keeps(p));
+        let refs = &all[range.clone()];
+        let pb = crate::pipeline::progress::bar(refs.len() as u64, self.name, ctx.progress);
+        let mut index = 0usize;
+        ordered_map(refs, ctx.jobs, &work, |read| -> Result<(), StageError> {
+            let episode = &refs[index];
+            index += 1;
+            report.read += 1;
+            pb.inc(1);
+            let duplicate = read.task_id.as_deref().and_then(|id| first.claim(id).err());
+            let (rejection, work) = match duplicate {
+                Some(e) => (Some(e), None),
+                None => (read.rejection, Some(read.work)),
+            };
+            if let Some(e) = &rejection {
+                report.record(&episode.path, e, |line| pb.suspend(|| eprintln!("{line}")));
+            }
+            sink(
+                Claimed {
+                    episode,
+                    task_id: read.task_id,
+                    rejection,
+                    work,
+                },
+                report,
+            )
+        })?;
+        pb.finish_and_clear();
+        Ok(Driven { all, range })
+    }
+}
+
+/// The manifest entry of a stage run: the config it ran with (plus the
+/// thread count and shard), its time, counts and files, and `extra` keys.
+pub fn manifest_entry(
+    stage: &dyn Stage,
+    ctx: &StageCtx,
+    started: Instant,
+    report: &RunReport,
+    outputs: &[OutputFile],
+    extra: Value,
+) -> Value {
+    let mut arguments = stage.config();
+    if let Value::Object(a) = &mut arguments {
+        a.insert("jobs".into(), json!(ctx.jobs));
+        a.insert("shard".into(), json!(ctx.shard.map(|s| s.to_string())));
+    }
+    let mut entry = json!({
+        "version": env!("CARGO_PKG_VERSION"),
+        "arguments": arguments,
+        "seconds": started.elapsed().as_secs_f64(),
+        "counts": report.to_json(),
+        "outputs": outputs,
+    });
+    if let (Value::Object(e), Value::Object(x)) = (&mut entry, extra) {
+        e.extend(x);
+    }
+    entry
+}
+
+/// Writes a stage's entry to `OUT/manifest.json` and refreshes the dataset
+/// card, unless the run is a shard (the runner's merge writes the union).
+pub fn publish(stage: &dyn Stage, ctx: &StageCtx, entry: &Value) -> Result<(), StageError> {
+    if ctx.shard.is_none() {
+        manifest::update_stage(stage.out(), stage.command(), entry.clone())?;
+        crate::pipeline::card::refresh(stage.out());
+    }
+    Ok(())
+}
