@@ -13,12 +13,25 @@
 //! --example parse_phases -- DATA_ROOT`): `traj::parse` (this reader plus
 //! the labels stage's validation) 1.08-1.10 s; serde_json derive into the
 //! same fields (borrowed strings, `IgnoredAny` for the rest, no validation)
-//! 1.15-1.16 s (1.05-1.06x); sonic-rs derive 1.33 s (1.21-1.23x). serde_json
-//! is within 15%, so by the house issue's rule the reader should give way to
-//! it; what serde does not give by itself, and a replacement must keep:
-//! `1e400` is `bad_coordinate` (serde_json rejects it as invalid JSON), a
-//! missing or mistyped field is named with its path (`bad_field`), and the
-//! error kinds of SPEC 1 stay distinct. Not yet done.
+//! 1.15-1.16 s (1.05-1.06x); sonic-rs derive 1.33 s (1.21-1.23x).
+//!
+//! serde_json is within 15% on speed, but derive cannot read the files by
+//! SPEC 1's validity rules, so it is kept (the house issue's rule asks for
+//! the same rules):
+//! - `1e400` in a coordinate is a non-finite coordinate (`bad_coordinate`,
+//!   as Python's `json` reads it: `inf`); serde_json fails the whole parse
+//!   with "number out of range", a syntax error (`invalid_json`), before
+//!   any visitor sees the field, and only `arbitrary_precision` (which
+//!   changes every `serde_json::Value` in the crate) avoids that;
+//! - a key given twice keeps its last value (as Python's `json` does);
+//!   derive fails with "duplicate field";
+//! - the leniency of SPEC 1 (`plan: null` is no plan; `args`, `bbox`,
+//!   `api_action` and `pddl_params` values of another type are ignored, and
+//!   a broken `object_poses` is an error only for the stages that draw the
+//!   scene) needs a hand-written visitor per object, which is this reader
+//!   again in serde's clothes.
+//! The errors name the field's path (`plan.low_actions[3].high_idx`); the
+//! nesting limit is serde_json's, 128.
 
 use std::borrow::Cow;
 

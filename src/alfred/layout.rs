@@ -86,18 +86,32 @@ pub struct Layout {
     pub bbox: (i32, i32, i32, i32),
 }
 
+/// Why a list of points is no layout.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PointsError {
+    /// No point at all.
+    #[error("layout has no reachable positions")]
+    Empty,
+    /// A point off the map.
+    #[error("position ({x}, {z}) is not a finite coordinate within 100 m")]
+    OffMap {
+        /// Metres.
+        x: f64,
+        /// Metres.
+        z: f64,
+    },
+}
+
 impl Layout {
     /// Builds a layout from metric (x, z) points.
-    pub fn from_points(points: &[(f64, f64)]) -> Result<Layout, String> {
+    pub fn from_points(points: &[(f64, f64)]) -> Result<Layout, PointsError> {
         if points.is_empty() {
-            return Err("layout has no reachable positions".into());
+            return Err(PointsError::Empty);
         }
         let mut cells = HashSet::with_capacity(points.len());
         for &(x, z) in points {
             if !x.is_finite() || !z.is_finite() || x.abs() > 100.0 || z.abs() > 100.0 {
-                return Err(format!(
-                    "position ({x}, {z}) is not a finite coordinate within 100 m"
-                ));
+                return Err(PointsError::OffMap { x, z });
             }
             cells.insert((to_grid(x), to_grid(z)));
         }
@@ -121,7 +135,7 @@ impl Layout {
         };
         let bytes = std::fs::read(&path).map_err(|e| err(e.to_string()))?;
         let points = parse_npy_xz(&bytes).map_err(err)?;
-        Layout::from_points(&points).map_err(err)
+        Layout::from_points(&points).map_err(|e| err(e.to_string()))
     }
 }
 

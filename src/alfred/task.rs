@@ -31,9 +31,14 @@ pub enum TaskFilter {
     Only(String),
 }
 
+/// A `--task` that names no task type.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown task '{0}': use all, one of {shorts} or a raw ALFRED task type ({raw})", shorts = SHORT_NAMES.map(|(s, _)| s).join(", "), raw = TASK_TYPES.join(", "))]
+pub struct UnknownTask(pub String);
+
 impl TaskFilter {
     /// Parses `all`, a short name or a raw ALFRED task type.
-    pub fn parse(name: &str) -> Result<Self, String> {
+    pub fn parse(name: &str) -> Result<Self, UnknownTask> {
         if name == "all" {
             return Ok(TaskFilter::All);
         }
@@ -43,12 +48,7 @@ impl TaskFilter {
         if TASK_TYPES.contains(&name) {
             return Ok(TaskFilter::Only(name.to_string()));
         }
-        let shorts: Vec<&str> = SHORT_NAMES.iter().map(|(s, _)| *s).collect();
-        Err(format!(
-            "unknown task '{name}': use all, one of {} or a raw ALFRED task type ({})",
-            shorts.join(", "),
-            TASK_TYPES.join(", ")
-        ))
+        Err(UnknownTask(name.to_string()))
     }
 
     /// True when an episode of this task type is kept.

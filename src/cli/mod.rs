@@ -221,13 +221,8 @@ pub struct Sharding {
     /// beside the other shards' in the same folders (a file output gets a
     /// `.shard-IIIII-of-NNNNN` suffix before its extension), and the union of
     /// the N shards, in file-name order, is the unsharded output row for row.
-    #[arg(long, value_parser = parse_shard)]
+    #[arg(long, value_parser = Shard::parse)]
     pub shard: Option<Shard>,
-}
-
-/// clap's parser for `--shard I/N`.
-pub fn parse_shard(s: &str) -> Result<Shard, String> {
-    Shard::parse(s)
 }
 
 /// Parses a comma-separated list.

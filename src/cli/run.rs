@@ -42,7 +42,7 @@ pub struct RunArgs {
     #[arg(long = "set", value_name = "NAME=VALUE", value_parser = parse_set)]
     sets: Vec<(String, String)>,
     /// Run shard I of N (0-based) of the episode stages.
-    #[arg(long, value_parser = super::parse_shard, conflicts_with = "merge")]
+    #[arg(long, value_parser = Shard::parse, conflicts_with = "merge")]
     shard: Option<Shard>,
     /// Merge N completed shards, then run the whole-dataset stages.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..100_000))]

@@ -12,11 +12,12 @@ use crate::geometry::Action;
 pub const STOP: &str = "<<stop>>";
 
 /// Evaluation mode of a unit.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Default)]
 pub enum Mode {
     /// Whole-episode action prediction with expert inputs (action F1).
     TeacherForced,
     /// One subgoal from the expert's pose at its start.
+    #[default]
     Subgoal,
     /// The whole task, judged by goal conditions.
     Goal,
@@ -48,7 +49,7 @@ pub struct Rollout {
     /// Annotation index.
     pub repeat_idx: usize,
     /// Mode.
-    pub mode: Option<Mode>,
+    pub mode: Mode,
     /// Subgoal index (subgoal mode).
     pub subgoal_idx: Option<usize>,
     /// Actions up to (not including) the first `<<stop>>`.
@@ -162,9 +163,25 @@ fn final_state(v: &Value, rec: &Map<String, Value>) -> Result<FinalState, String
     })
 }
 
+/// Why a rollout line is rejected.
+#[derive(Debug, thiserror::Error)]
+pub enum LineError {
+    /// The line is not JSON.
+    #[error("not JSON: {0}")]
+    NotJson(#[from] serde_json::Error),
+    /// JSON, but not a rollout record: the field and what is wrong with it.
+    #[error("{0}")]
+    Invalid(String),
+}
+
 /// Parses one JSON Lines record.
-pub fn parse_line(line: &str) -> Result<Rollout, String> {
-    let v: Value = serde_json::from_str(line).map_err(|e| format!("not JSON: {e}"))?;
+pub fn parse_line(line: &str) -> Result<Rollout, LineError> {
+    let v: Value = serde_json::from_str(line)?;
+    record(&v).map_err(LineError::Invalid)
+}
+
+/// A rollout record from its JSON.
+fn record(v: &Value) -> Result<Rollout, String> {
     let o = v
         .as_object()
         .ok_or("a rollout record must be a JSON object")?;
@@ -241,7 +258,7 @@ pub fn parse_line(line: &str) -> Result<Rollout, String> {
     Ok(Rollout {
         task_id,
         repeat_idx,
-        mode: Some(mode),
+        mode,
         subgoal_idx,
         actions,
         success,
@@ -255,7 +272,7 @@ pub fn to_line(r: &Rollout) -> String {
     let mut o = Map::new();
     o.insert("task_id".into(), json!(r.task_id));
     o.insert("repeat_idx".into(), json!(r.repeat_idx));
-    o.insert("mode".into(), json!(r.mode.map(Mode::as_str)));
+    o.insert("mode".into(), json!(r.mode.as_str()));
     if let Some(k) = r.subgoal_idx {
         o.insert("subgoal_idx".into(), json!(k));
     }
@@ -414,14 +431,14 @@ mod tests {
         assert_eq!(r.actions, vec![Action::MoveAhead]);
         assert_eq!(
             (r.repeat_idx, r.subgoal_idx, r.mode),
-            (2, Some(0), Some(Mode::Subgoal))
+            (2, Some(0), Mode::Subgoal)
         );
         assert_eq!(parse_line(&to_line(&r)).unwrap(), r);
     }
 
     #[test]
     fn rejects_bad_records_with_reasons() {
-        let bad = |s: &str| parse_line(s).unwrap_err();
+        let bad = |s: &str| parse_line(s).unwrap_err().to_string();
         assert!(bad("{").starts_with("not JSON"));
         assert!(
             bad(r#"{"task_id": "t", "repeat_idx": 0, "mode": "subgoal", "actions": []}"#)

@@ -69,7 +69,7 @@ pub fn base_row(name: &str, split: &str, ep: &Episode, r: &Rollout) -> UnitScore
         task_id: ep.task_id.clone(),
         task_type: ep.task_type.clone(),
         repeat_idx: r.repeat_idx as i32,
-        mode: r.mode.map(Mode::as_str).unwrap_or_default().to_string(),
+        mode: r.mode.as_str().to_string(),
         subgoal_idx: r.subgoal_idx.map(|k| k as i32),
         subgoal_type: r
             .subgoal_idx
@@ -92,33 +92,64 @@ pub enum Unit {
     Subgoal(usize),
 }
 
-pub fn check_unit(ep: &Episode, r: &Rollout) -> Result<Unit, String> {
+/// Why a unit cannot be scored.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum UnitError {
+    /// `repeat_idx` names no annotation.
+    #[error("repeat_idx {repeat_idx} but episode {task_id} has {annotations} annotations")]
+    NoAnnotation {
+        /// Given.
+        repeat_idx: usize,
+        /// The episode.
+        task_id: String,
+        /// Its annotations.
+        annotations: usize,
+    },
+    /// `subgoal_idx` names no subgoal.
+    #[error("subgoal_idx {k} but episode {task_id} has {subgoals} subgoals")]
+    NoSubgoal {
+        /// Given.
+        k: usize,
+        /// The episode.
+        task_id: String,
+        /// Its subgoals.
+        subgoals: usize,
+    },
+    /// The subgoal is a `NoOp`.
+    #[error("subgoal {0} is a NoOp, never evaluated")]
+    NoOp(usize),
+    /// A final state, but the episode has no goal to judge it by.
+    #[error("episode {0} has no pddl_params")]
+    NoPddl(String),
+    /// A task type with no goal conditions.
+    #[error("unknown task type {0}")]
+    UnknownTaskType(String),
+}
+
+/// The unit a record names, checked against its episode.
+pub fn check_unit(ep: &Episode, r: &Rollout) -> Result<Unit, UnitError> {
     if r.repeat_idx >= ep.annotations.len() {
-        return Err(format!(
-            "repeat_idx {} but episode {} has {} annotations",
-            r.repeat_idx,
-            ep.task_id,
-            ep.annotations.len()
-        ));
+        return Err(UnitError::NoAnnotation {
+            repeat_idx: r.repeat_idx,
+            task_id: ep.task_id.clone(),
+            annotations: ep.annotations.len(),
+        });
     }
     match r.mode {
-        Some(Mode::TeacherForced) => Ok(Unit::TeacherForced),
-        Some(Mode::Goal) => Ok(Unit::Goal),
-        Some(Mode::Subgoal) => {
+        Mode::TeacherForced => Ok(Unit::TeacherForced),
+        Mode::Goal => Ok(Unit::Goal),
+        Mode::Subgoal => {
             let k = r.subgoal_idx.unwrap_or(usize::MAX);
             match ep.subgoals.get(k) {
-                None => Err(format!(
-                    "subgoal_idx {k} but episode {} has {} subgoals",
-                    ep.task_id,
-                    ep.subgoals.len()
-                )),
-                Some(s) if s.discrete_action == "NoOp" => {
-                    Err(format!("subgoal {k} is a NoOp, never evaluated"))
-                }
+                None => Err(UnitError::NoSubgoal {
+                    k,
+                    task_id: ep.task_id.clone(),
+                    subgoals: ep.subgoals.len(),
+                }),
+                Some(s) if s.discrete_action == "NoOp" => Err(UnitError::NoOp(k)),
                 Some(_) => Ok(Unit::Subgoal(k)),
             }
         }
-        None => Err("no mode".into()),
     }
 }
 
@@ -176,14 +207,13 @@ pub fn targets(ep: &Episode) -> Option<Targets> {
 }
 
 /// Scores a goal unit from its final state (or given counts).
-pub fn score_goal(row: &mut UnitScore, ep: &Episode, r: &Rollout) -> Result<(), String> {
+pub fn score_goal(row: &mut UnitScore, ep: &Episode, r: &Rollout) -> Result<(), UnitError> {
     let counts = match (&r.final_state, r.goal_conditions) {
         (Some(state), _) => {
-            let t =
-                targets(ep).ok_or_else(|| format!("episode {} has no pddl_params", ep.task_id))?;
+            let t = targets(ep).ok_or_else(|| UnitError::NoPddl(ep.task_id.clone()))?;
             Some(
                 goal_conditions(&ep.task_type, &t, state)
-                    .ok_or_else(|| format!("unknown task type {}", ep.task_type))?,
+                    .ok_or_else(|| UnitError::UnknownTaskType(ep.task_type.clone()))?,
             )
         }
         (None, Some(gc)) => Some(gc),

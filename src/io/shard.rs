@@ -15,10 +15,15 @@ pub struct Shard {
     pub count: usize,
 }
 
+/// A `--shard` value that is not `I/N` with `0 <= I < N`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("shard '{0}': expected I/N with 0 <= I < N, for example 0/4")]
+pub struct BadShard(pub String);
+
 impl Shard {
     /// Parses `I/N` with `0 <= I < N`.
-    pub fn parse(s: &str) -> Result<Shard, String> {
-        let bad = || format!("shard '{s}': expected I/N with 0 <= I < N, for example 0/4");
+    pub fn parse(s: &str) -> Result<Shard, BadShard> {
+        let bad = || BadShard(s.to_string());
         let (i, n) = s.split_once('/').ok_or_else(bad)?;
         let index: usize = i.trim().parse().map_err(|_| bad())?;
         let count: usize = n.trim().parse().map_err(|_| bad())?;

@@ -184,12 +184,7 @@ struct NavJob {
 }
 
 fn unit_key(r: &Rollout) -> (String, usize, Mode, Option<usize>) {
-    (
-        r.task_id.clone(),
-        r.repeat_idx,
-        r.mode.unwrap_or(Mode::Goal),
-        r.subgoal_idx,
-    )
+    (r.task_id.clone(), r.repeat_idx, r.mode, r.subgoal_idx)
 }
 
 /// A line of a rollout file, or why it was not read (`too_large`,
@@ -328,7 +323,7 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
             let r = match parse_line(&line) {
                 Ok(r) => r,
                 Err(e) => {
-                    reject(&mut report, place, "bad_record", e);
+                    reject(&mut report, place, "bad_record", e.to_string());
                     sets[set_idx].1.rejected += 1;
                     continue;
                 }
@@ -350,7 +345,7 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
             let unit = match score::check_unit(ep, &r) {
                 Ok(u) => u,
                 Err(e) => {
-                    reject(&mut report, place, "bad_unit", e);
+                    reject(&mut report, place, "bad_unit", e.to_string());
                     sets[set_idx].1.rejected += 1;
                     continue;
                 }
@@ -370,7 +365,7 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
                 Unit::TeacherForced => score::score_teacher_forced(&mut row, ep, &r),
                 Unit::Goal => {
                     if let Err(e) = score::score_goal(&mut row, ep, &r) {
-                        reject(&mut report, place, "bad_unit", e);
+                        reject(&mut report, place, "bad_unit", e.to_string());
                         sets[set_idx].1.rejected += 1;
                         continue;
                     }

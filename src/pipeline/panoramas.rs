@@ -336,11 +336,11 @@ fn work(
     let fp = plans.get(&ep.floor_plan);
     let (layout, receptacles) = match fp.as_ref() {
         Ok(v) => v,
-        Err(e) => return rejected(Reason::BadLayout, e.clone()),
+        Err(e) => return rejected(Reason::BadLayout, e.to_string()),
     };
     let scene = match assemble(&ep, receptacles, layout, &cfg.sizes) {
         Ok(s) => s,
-        Err(e) => return rejected(Reason::BadField, e),
+        Err(e) => return rejected(Reason::BadField, e.to_string()),
     };
     Read::done(
         ep.task_id.clone(),

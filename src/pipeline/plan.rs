@@ -95,6 +95,16 @@ fn argv(args: &[(String, Value)]) -> Vec<String> {
     v
 }
 
+/// A pipeline file that cannot be run, and why.
+#[derive(Debug, thiserror::Error)]
+#[error("{}: {message}", file.display())]
+pub struct PlanError {
+    /// The pipeline file.
+    pub file: PathBuf,
+    /// What is wrong, with the stage or variable it concerns.
+    pub message: String,
+}
+
 /// A pipeline file, resolved.
 pub struct Pipeline {
     /// The file.
@@ -159,14 +169,20 @@ impl Pipeline {
         file: &Path,
         sets: &[(String, String)],
         commands: &dyn Commands,
-    ) -> Result<Pipeline, String> {
-        let cwd = std::env::current_dir().map_err(|e| format!("working directory: {e}"))?;
+    ) -> Result<Pipeline, PlanError> {
+        let cwd = std::env::current_dir().map_err(|e| PlanError {
+            file: file.to_path_buf(),
+            message: format!("working directory: {e}"),
+        })?;
         let file_abs = normalize(&cwd, file);
         let here = file_abs
             .parent()
             .map(Path::to_path_buf)
             .unwrap_or_else(|| cwd.clone());
-        let err = |m: String| format!("{}: {m}", file.display());
+        let err = |message: String| PlanError {
+            file: file.to_path_buf(),
+            message,
+        };
         let text = std::fs::read_to_string(file).map_err(|e| err(e.to_string()))?;
         let table: toml::Table = text
             .parse()
@@ -308,7 +324,7 @@ impl Pipeline {
                     )));
                 }
                 let is_path = commands.is_path(run, k);
-                let resolve = |s: &str| -> Result<String, String> {
+                let resolve = |s: &str| -> Result<String, PlanError> {
                     let (value, leading) = substitute(s, &lookup).map_err(&ctx)?;
                     if !is_path || value.is_empty() {
                         return Ok(value);
@@ -386,7 +402,7 @@ mod tests {
     }
 
     fn load(p: &Path, sets: &[(String, String)]) -> Result<Pipeline, String> {
-        Pipeline::load(p, sets, &Fake)
+        Pipeline::load(p, sets, &Fake).map_err(|e| e.to_string())
     }
 
     fn write(dir: &Path, text: &str) -> PathBuf {

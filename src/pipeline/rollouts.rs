@@ -27,9 +27,14 @@ pub enum Policy {
     Stop,
 }
 
+/// A `--policy` that names no policy.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown policy '{0}': use expert, truncate:K or stop")]
+pub struct UnknownPolicy(pub String);
+
 impl Policy {
     /// Parses `expert`, `truncate:K` or `stop`.
-    pub fn parse(s: &str) -> Result<Policy, String> {
+    pub fn parse(s: &str) -> Result<Policy, UnknownPolicy> {
         match s {
             "expert" => Ok(Policy::Expert),
             "stop" => Ok(Policy::Stop),
@@ -37,7 +42,7 @@ impl Policy {
                 .strip_prefix("truncate:")
                 .and_then(|k| k.parse().ok())
                 .map(Policy::Truncate)
-                .ok_or_else(|| format!("unknown policy '{s}': use expert, truncate:K or stop")),
+                .ok_or_else(|| UnknownPolicy(s.to_string())),
         }
     }
 
@@ -135,7 +140,7 @@ pub fn episode_rollouts(ep: &Episode, policy: Policy, mode: Mode) -> Vec<Rollout
                     out.push(Rollout {
                         task_id: ep.task_id.clone(),
                         repeat_idx,
-                        mode: Some(mode),
+                        mode,
                         subgoal_idx: Some(k),
                         actions: policy.apply(&all[s..e]),
                         success,
@@ -146,7 +151,7 @@ pub fn episode_rollouts(ep: &Episode, policy: Policy, mode: Mode) -> Vec<Rollout
             _ => out.push(Rollout {
                 task_id: ep.task_id.clone(),
                 repeat_idx,
-                mode: Some(mode),
+                mode,
                 actions: policy.apply(&all),
                 ..Rollout::default()
             }),

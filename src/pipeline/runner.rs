@@ -165,7 +165,7 @@ fn merge(
 /// Runs a pipeline whose stage commands `commands` knows; never panics on
 /// bad input, returns the rows and exit code.
 pub fn run(opts: &RunOptions, commands: &dyn Commands) -> anyhow::Result<RunSummary> {
-    let pipeline = Pipeline::load(&opts.file, &opts.sets, commands).map_err(|e| anyhow!(e))?;
+    let pipeline = Pipeline::load(&opts.file, &opts.sets, commands)?;
     if let Mode::Merge(0) = opts.mode {
         bail!("--merge needs the number of shards, at least 1");
     }

@@ -122,8 +122,9 @@ pub fn picture(
     let (layout, receptacles) = fp
         .as_ref()
         .as_ref()
-        .map_err(|e| ShowError::Input(e.clone()))?;
-    let initial = assemble(ep, receptacles, layout, sizes).map_err(ShowError::Input)?;
+        .map_err(|e| ShowError::Input(e.to_string()))?;
+    let initial =
+        assemble(ep, receptacles, layout, sizes).map_err(|e| ShowError::Input(e.to_string()))?;
     let (poses, last) = replay(ep);
     let pose = poses[t];
     // The scene as the expert left it before step t.

@@ -5,7 +5,7 @@
 use std::collections::{BTreeMap, HashSet};
 use std::path::Path;
 
-use crate::alfred::layout::Layout;
+use crate::alfred::layout::{Layout, LayoutError};
 use crate::alfred::object_id::{object_id, parse_object_id};
 use crate::alfred::traj::Episode;
 use crate::geometry::GRID;
@@ -72,15 +72,30 @@ pub fn class_of(id: &str) -> String {
 }
 
 /// Receptacle object ids of a floor plan (`FloorPlanN-openable.json` keys).
-pub fn load_openable(dir: &Path, floor_plan: &str) -> Result<Vec<String>, String> {
+pub fn load_openable(dir: &Path, floor_plan: &str) -> Result<Vec<String>, LayoutError> {
     let path = dir.join(format!(
         "{}-openable.json",
         crate::io::sanitize_file_name(floor_plan)
     ));
-    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let err = |message: String| LayoutError {
+        path: path.clone(),
+        message,
+    };
+    let text = std::fs::read_to_string(&path).map_err(|e| err(e.to_string()))?;
     let v: BTreeMap<String, serde_json::Value> =
-        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+        serde_json::from_str(&text).map_err(|e| err(e.to_string()))?;
     Ok(v.into_keys().collect())
+}
+
+/// Why an episode has no proxy scene.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SceneError {
+    /// `scene.object_poses` is there but broken.
+    #[error("scene.object_poses: {0}")]
+    BadObjectPoses(String),
+    /// `scene.object_poses` is missing.
+    #[error("missing field `scene.object_poses`")]
+    NoObjectPoses,
 }
 
 /// Classes drawn as a thin slab whose top is at the id position.
@@ -109,7 +124,7 @@ pub fn assemble(
     receptacles: &[String],
     layout: &Layout,
     sizes: &SizeTable,
-) -> Result<Scene, String> {
+) -> Result<Scene, SceneError> {
     let mut objects = Vec::new();
     // Per object, the height range that holds what is inside it: its box,
     // or for a basin drawn as its opening, the fitted box below it.
@@ -166,8 +181,8 @@ pub fn assemble(
                 add_id(&id, p.rotation[1], &mut objects);
             }
         }
-        Some(Err(e)) => return Err(format!("scene.object_poses: {e}")),
-        None => return Err("missing field `scene.object_poses`".into()),
+        Some(Err(e)) => return Err(SceneError::BadObjectPoses(e.clone())),
+        None => return Err(SceneError::NoObjectPoses),
     }
     for it in &ep.interactions {
         for id in it.object_id.iter().chain(&it.receptacle_id) {
@@ -314,7 +329,7 @@ pub type FloorPlanData = (Layout, Vec<String>);
 pub struct FloorPlans {
     dir: std::path::PathBuf,
     cache: std::sync::Mutex<
-        std::collections::HashMap<String, std::sync::Arc<Result<FloorPlanData, String>>>,
+        std::collections::HashMap<String, std::sync::Arc<Result<FloorPlanData, LayoutError>>>,
     >,
 }
 
@@ -328,12 +343,11 @@ impl FloorPlans {
     }
 
     /// The floor plan's data, or why it cannot be used.
-    pub fn get(&self, floor_plan: &str) -> std::sync::Arc<Result<FloorPlanData, String>> {
+    pub fn get(&self, floor_plan: &str) -> std::sync::Arc<Result<FloorPlanData, LayoutError>> {
         if let Some(v) = self.cache.lock().expect("cache lock").get(floor_plan) {
             return v.clone();
         }
         let loaded = Layout::load(&self.dir, floor_plan)
-            .map_err(|e| e.to_string())
             .and_then(|l| load_openable(&self.dir, floor_plan).map(|o| (l, o)));
         let v = std::sync::Arc::new(loaded);
         self.cache

@@ -37,6 +37,22 @@ pub struct SizeTable {
     pub slices: BTreeMap<String, SliceRule>,
 }
 
+/// Why a size table is refused.
+#[derive(Debug, thiserror::Error)]
+pub enum SizeTableError {
+    /// Not JSON of a size table's shape.
+    #[error("not a size table: {0}")]
+    Json(#[from] serde_json::Error),
+    /// A number out of its range, named by its place in the table.
+    #[error("{what}: {problem}")]
+    OutOfRange {
+        /// Where, e.g. `classes.Apple`.
+        what: String,
+        /// What is wrong with it.
+        problem: String,
+    },
+}
+
 impl SizeTable {
     /// The committed table.
     pub fn embedded() -> SizeTable {
@@ -61,29 +77,32 @@ impl SizeTable {
     /// it: sizes are metres in (0, 100], offsets, heights, distances and
     /// margins metres within ±100, slice counts 1 to 64 — so a table cannot
     /// make boxes of no or astronomic size, or millions of slices.
-    pub fn from_json(text: &str) -> Result<SizeTable, String> {
-        let t: SizeTable =
-            serde_json::from_str(text).map_err(|e| format!("not a size table: {e}"))?;
+    pub fn from_json(text: &str) -> Result<SizeTable, SizeTableError> {
+        let t: SizeTable = serde_json::from_str(text)?;
         t.check()?;
         Ok(t)
     }
 
     /// The first number of the table out of range, named.
-    pub fn check(&self) -> Result<(), String> {
-        let size = |what: &str, s: &[f64; 3]| -> Result<(), String> {
+    pub fn check(&self) -> Result<(), SizeTableError> {
+        let out = |what: &str, problem: String| SizeTableError::OutOfRange {
+            what: what.to_string(),
+            problem,
+        };
+        let size = |what: &str, s: &[f64; 3]| -> Result<(), SizeTableError> {
             match s
                 .iter()
                 .find(|x| !(x.is_finite() && **x > 0.0 && **x <= 100.0))
             {
-                Some(x) => Err(format!("{what}: size {x:?} is not in (0, 100] metres")),
+                Some(x) => Err(out(what, format!("size {x:?} is not in (0, 100] metres"))),
                 None => Ok(()),
             }
         };
-        let metres = |what: &str, x: f64| -> Result<(), String> {
+        let metres = |what: &str, x: f64| -> Result<(), SizeTableError> {
             if x.is_finite() && x.abs() <= 100.0 {
                 Ok(())
             } else {
-                Err(format!("{what}: {x:?} is not within ±100 metres"))
+                Err(out(what, format!("{x:?} is not within ±100 metres")))
             }
         };
         size("default", &self.default)?;
@@ -112,7 +131,10 @@ impl SizeTable {
         }
         for (c, r) in &self.slices {
             if !(1..=64).contains(&r.count) {
-                return Err(format!("slices.{c}.count: {} is not 1 to 64", r.count));
+                return Err(out(
+                    &format!("slices.{c}.count"),
+                    format!("{} is not 1 to 64", r.count),
+                ));
             }
             for (i, o) in r
                 .offsets
@@ -223,7 +245,9 @@ mod tests {
                 at = &mut at[*k];
             }
             at[path[path.len() - 1]] = value;
-            let err = SizeTable::from_json(&t.to_string()).unwrap_err();
+            let err = SizeTable::from_json(&t.to_string())
+                .unwrap_err()
+                .to_string();
             assert!(err.contains(want), "{path:?}: {err}");
         }
         assert!(SizeTable::from_json(&good.to_string()).is_ok());
