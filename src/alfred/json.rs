@@ -30,6 +30,7 @@
 //!   a broken `object_poses` is an error only for the stages that draw the
 //!   scene) needs a hand-written visitor per object, which is this reader
 //!   again in serde's clothes.
+//!
 //! The errors name the field's path (`plan.low_actions[3].high_idx`); the
 //! nesting limit is serde_json's, 128.
 
