@@ -39,9 +39,8 @@ pub struct CalibrateArgs {
     /// median ratio of the proxy's boxes to THOR's.
     #[arg(long, default_value_t = 3)]
     refine: usize,
-    /// Worker threads [default: all cores].
-    #[arg(long, value_parser = super::parse_jobs)]
-    jobs: Option<usize>,
+    #[command(flatten)]
+    workers: super::Workers,
 }
 
 /// Runs `calibrate`.
@@ -68,19 +67,18 @@ pub fn run(a: CalibrateArgs) -> anyhow::Result<u8> {
         report_out: a.report_out,
         samples_out: a.samples_out,
         refine: a.refine,
-        jobs: a
-            .jobs
-            .unwrap_or_else(alfred_prep::pipeline::stage::default_jobs)
-            .max(1),
     };
-    let (table, report) = run_stage(&cfg).context("calibrate")?;
+    let ctx = a.workers.ctx(None);
+    let (table, md, report) = run_stage(&cfg, &ctx).context("calibrate")?;
     eprintln!(
-        "calibrate: {} classes fitted, written to {}",
+        "calibrate: {} classes fitted from {} episodes ({} rejected), written to {}",
         table.classes.len(),
+        report.read,
+        report.rejected.values().sum::<u64>(),
         cfg.out.display()
     );
-    if let Some(md) = report {
+    if let Some(md) = md {
         println!("{md}");
     }
-    Ok(0)
+    Ok(report.exit_code())
 }

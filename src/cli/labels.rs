@@ -49,10 +49,8 @@ impl StageArgs for LabelsArgs {
     fn into_stage(self) -> anyhow::Result<(Box<dyn Stage>, StageCtx)> {
         let ctx = self.workers.ctx(self.sharding.shard);
         let cfg = LabelsConfig {
-            data: self.data.data,
+            source: self.selection.source(self.data.data),
             out: self.out,
-            task: self.selection.task.clone(),
-            splits: self.selection.splits(),
             episodes_per_shard: self.episodes_per_shard as usize,
             panoramas: self.panoramas,
         };

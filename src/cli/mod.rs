@@ -26,6 +26,7 @@ use clap::{ArgMatches, Args, CommandFactory, FromArgMatches, Parser, Subcommand,
 
 use alfred_prep::alfred::task::TaskFilter;
 use alfred_prep::io::shard::Shard;
+use alfred_prep::pipeline::driver::Source;
 use alfred_prep::pipeline::plan::Commands;
 use alfred_prep::pipeline::stage::{run_direct, Stage, StageCtx};
 
@@ -186,9 +187,13 @@ pub struct Selection {
 }
 
 impl Selection {
-    /// The splits asked for.
-    pub fn splits(&self) -> Option<Vec<String>> {
-        self.splits.as_deref().map(comma_list)
+    /// The episodes of `data` they select.
+    pub fn source(&self, data: PathBuf) -> Source {
+        Source {
+            data,
+            task: self.task.clone(),
+            splits: self.splits.as_deref().map(comma_list),
+        }
     }
 }
 

@@ -100,11 +100,9 @@ impl StageArgs for PanoramasArgs {
             None => SizeTable::embedded(),
         };
         let cfg = PanoramasConfig {
-            data: a.scene.data().clone(),
+            source: a.selection.source(a.scene.data().clone()),
             layouts: a.scene.layouts,
             out: a.out,
-            task: a.selection.task.clone(),
-            splits: a.selection.splits(),
             steps: match a.steps {
                 StepsArg::Nav => Steps::Nav,
                 StepsArg::All => Steps::All,

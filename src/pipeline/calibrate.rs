@@ -4,16 +4,18 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use crate::alfred::source::{list_episodes, ordered_map, read_episode_full};
-use crate::alfred::traj::Episode;
-use crate::alfred::traj::Parsed;
+use crate::alfred::source::{read_episode_full, EpisodeRef};
+use crate::alfred::traj::{Episode, Parsed, Reason, Rejection};
 use crate::detect::oracle::OracleDetector;
 use crate::io::write_atomic;
+use crate::pipeline::driver::{Episodes, Keep, Read};
 use crate::pipeline::fidelity::{
     fidelity_markdown, fidelity_samples, fit, fit_put_rules, fit_slice_rules, held_detections,
     refine, rule_samples, size_samples, ClassSamples, FidelitySample,
 };
 use crate::pipeline::labels::StageError;
+use crate::pipeline::report::RunReport;
+use crate::pipeline::stage::StageCtx;
 use crate::render::proxy::ProxyRenderer;
 use crate::scene::sizes::SizeTable;
 use crate::scene::{assemble, FloorPlans, Scene};
@@ -37,52 +39,66 @@ pub struct CalibrateConfig {
     pub samples_out: Option<PathBuf>,
     /// Render-in-the-loop refinement passes on the fit splits.
     pub refine: usize,
-    /// Worker threads.
-    pub jobs: usize,
 }
 
-/// Applies `f` to the scene of every usable episode of `refs` (in order).
-fn over_scenes<T: Send>(
-    refs: &[crate::alfred::source::EpisodeRef],
-    plans: &FloorPlans,
-    table: &SizeTable,
-    jobs: usize,
-    f: impl Fn(&Episode, Scene) -> Vec<T> + Sync,
+/// `f` on every valid episode with a plan of `all` through the episode
+/// driver (first task_id wins, rejections recorded in `report` and said on
+/// stderr the first time), the results in path order.
+fn over_episodes<T: Send>(
+    episodes: &Episodes,
+    all: &[EpisodeRef],
+    ctx: &StageCtx,
+    report: &mut RunReport,
+    f: impl Fn(&Episode) -> Vec<T> + Sync + Send,
 ) -> Result<Vec<T>, StageError> {
-    let mut all: Vec<T> = Vec::new();
-    ordered_map(
-        refs,
-        jobs,
-        |r| {
-            let Ok(Parsed::Episode(ep)) = read_episode_full(r) else {
-                return Vec::new();
-            };
-            let fp = plans.get(&ep.floor_plan);
-            let Ok((layout, receptacles)) = fp.as_ref() else {
-                return Vec::new();
-            };
-            match assemble(&ep, receptacles, layout, table) {
-                Ok(scene) => f(&ep, scene),
-                Err(_) => Vec::new(),
+    let mut out: Vec<T> = Vec::new();
+    let first_pass = report.read == 0;
+    let mut pass = RunReport::default();
+    let episodes = Episodes {
+        print: first_pass,
+        ..*episodes
+    };
+    episodes.drive(
+        all.to_vec(),
+        ctx,
+        &mut pass,
+        |r| match read_episode_full(r) {
+            Err(e) => Read::invalid(e, Vec::new()),
+            Ok(Parsed::NoPlan { task_id, .. }) => {
+                Read::rejected(task_id, Rejection::expected(Reason::NoPlan), Vec::new())
             }
+            Ok(Parsed::Episode(ep)) => Read::done(ep.task_id.clone(), f(&ep)),
         },
-        |v| -> Result<(), StageError> {
-            all.extend(v);
+        |c, _| {
+            out.extend(c.work.into_iter().flatten());
             Ok(())
         },
     )?;
-    Ok(all)
+    if first_pass {
+        *report = pass;
+    }
+    Ok(out)
 }
 
-/// The fidelity samples of every episode of `refs` under `table`.
-fn fidelity_over(
-    refs: &[crate::alfred::source::EpisodeRef],
+/// Applies `f` to the scene of every usable episode of `all` (in order).
+fn over_scenes<T: Send>(
+    episodes: &Episodes,
+    all: &[EpisodeRef],
+    ctx: &StageCtx,
+    report: &mut RunReport,
     plans: &FloorPlans,
     table: &SizeTable,
-    jobs: usize,
-) -> Result<Vec<FidelitySample>, StageError> {
-    over_scenes(refs, plans, table, jobs, |ep, scene| {
-        fidelity_samples(ep, scene, table, &ProxyRenderer, &OracleDetector)
+    f: impl Fn(&Episode, Scene) -> Vec<T> + Sync + Send,
+) -> Result<Vec<T>, StageError> {
+    over_episodes(episodes, all, ctx, report, |ep| {
+        let fp = plans.get(&ep.floor_plan);
+        let Ok((layout, receptacles)) = fp.as_ref() else {
+            return Vec::new();
+        };
+        match assemble(ep, receptacles, layout, table) {
+            Ok(scene) => f(ep, scene),
+            Err(_) => Vec::new(),
+        }
     })
 }
 
@@ -90,32 +106,36 @@ fn fidelity_over(
 /// depends on where the first rule left it.
 const STATE_PASSES: usize = 2;
 
-/// Fits the table; returns it and, when asked, the fidelity report.
-pub fn run(cfg: &CalibrateConfig) -> Result<(SizeTable, Option<String>), StageError> {
-    let refs = list_episodes(&cfg.data, Some(&cfg.fit_splits))?;
+/// Fits the table; returns it, when asked the fidelity report, and the
+/// episodes rejected on the fit splits.
+pub fn run(
+    cfg: &CalibrateConfig,
+    ctx: &StageCtx,
+) -> Result<(SizeTable, Option<String>, RunReport), StageError> {
+    let fit_on = Episodes::new(
+        "calibrate",
+        &cfg.data,
+        Some(&cfg.fit_splits),
+        Keep::WithPlan,
+    );
+    let refs = fit_on.list()?;
+    let mut report = RunReport::default();
     let mut samples: BTreeMap<String, ClassSamples> = BTreeMap::new();
-    ordered_map(
-        &refs,
-        cfg.jobs,
-        |r| {
-            let mut s = BTreeMap::new();
-            if let Ok(Parsed::Episode(ep)) = read_episode_full(r) {
-                size_samples(&ep, &mut s);
-            }
-            s
-        },
-        |s| -> Result<(), StageError> {
-            for (class, c) in s {
-                let e = samples.entry(class).or_default();
-                e.w.extend(c.w);
-                e.h.extend(c.h);
-                e.w_cut.extend(c.w_cut);
-                e.h_cut.extend(c.h_cut);
-                e.dy.extend(c.dy);
-            }
-            Ok(())
-        },
-    )?;
+    let per_episode = over_episodes(&fit_on, &refs, ctx, &mut report, |ep| {
+        let mut s = BTreeMap::new();
+        size_samples(ep, &mut s);
+        vec![s]
+    })?;
+    for s in per_episode {
+        for (class, c) in s {
+            let e = samples.entry(class).or_default();
+            e.w.extend(c.w);
+            e.h.extend(c.h);
+            e.w_cut.extend(c.w_cut);
+            e.h_cut.extend(c.h_cut);
+            e.dy.extend(c.dy);
+        }
+    }
     let source = format!(
         "alfred-prep calibrate {}: median interaction-box size per class over {} ({} episodes), {} render-in-the-loop refinement passes; put and slice rules fitted from later interactions ({} passes)",
         env!("CARGO_PKG_VERSION"),
@@ -126,16 +146,28 @@ pub fn run(cfg: &CalibrateConfig) -> Result<(SizeTable, Option<String>), StageEr
     );
     let mut table = fit(samples, 3, source);
     let plans = FloorPlans::new(&cfg.layouts);
+    let fidelity =
+        |all: &[EpisodeRef], table: &SizeTable, on: &Episodes, report: &mut RunReport| {
+            over_scenes(on, all, ctx, report, &plans, table, |ep, scene| {
+                fidelity_samples(ep, scene, table, &ProxyRenderer, &OracleDetector)
+            })
+        };
     for _ in 0..cfg.refine {
-        let s = fidelity_over(&refs, &plans, &table, cfg.jobs)?;
+        let s = fidelity(&refs, &table, &fit_on, &mut report)?;
         table = refine(table, &s, 3);
     }
     // Where put objects and slices lie: fitted from the boxes of the later
     // interactions with them, each pass under the previous pass's rules.
     for _ in 0..STATE_PASSES {
-        let samples = over_scenes(&refs, &plans, &table, cfg.jobs, |ep, scene| {
-            rule_samples(ep, scene, &table)
-        })?;
+        let samples = over_scenes(
+            &fit_on,
+            &refs,
+            ctx,
+            &mut report,
+            &plans,
+            &table,
+            |ep, scene| rule_samples(ep, scene, &table),
+        )?;
         let (placements, default_placement) = fit_put_rules(&samples, 3);
         table.placements = placements;
         table.default_placement = default_placement;
@@ -145,19 +177,34 @@ pub fn run(cfg: &CalibrateConfig) -> Result<(SizeTable, Option<String>), StageEr
     text.push('\n');
     write_atomic(&cfg.out, text.as_bytes())?;
     let Some(split) = &cfg.report_split else {
-        return Ok((table, None));
+        return Ok((table, None, report));
     };
-    let refs = list_episodes(&cfg.data, Some(std::slice::from_ref(split)))?;
-    let all = fidelity_over(&refs, &plans, &table, cfg.jobs)?;
-    let held = over_scenes(&refs, &plans, &table, cfg.jobs, |ep, scene| {
-        vec![held_detections(
-            ep,
-            scene,
-            &table,
-            &ProxyRenderer,
-            &OracleDetector,
-        )]
-    })?
+    let held_out = Episodes::new(
+        "report",
+        &cfg.data,
+        Some(std::slice::from_ref(split)),
+        Keep::WithPlan,
+    );
+    let refs = held_out.list()?;
+    let mut held_report = RunReport::default();
+    let all = fidelity(&refs, &table, &held_out, &mut held_report)?;
+    let held = over_scenes(
+        &held_out,
+        &refs,
+        ctx,
+        &mut held_report,
+        &plans,
+        &table,
+        |ep, scene| {
+            vec![held_detections(
+                ep,
+                scene,
+                &table,
+                &ProxyRenderer,
+                &OracleDetector,
+            )]
+        },
+    )?
     .into_iter()
     .fold((0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
     let md = fidelity_markdown(&all, split, held);
@@ -171,5 +218,5 @@ pub fn run(cfg: &CalibrateConfig) -> Result<(SizeTable, Option<String>), StageEr
         }
         write_atomic(p, csv.as_bytes())?;
     }
-    Ok((table, Some(md)))
+    Ok((table, Some(md), report))
 }

@@ -74,6 +74,31 @@ pub struct Claimed<'a, W> {
     pub work: Option<W>,
 }
 
+/// The episodes an episode stage reads: the data root, the task filter and
+/// the splits (in a config, flattened: `data`, `task`, `splits`).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Source {
+    /// json_2.1.0 root (split folders below it).
+    pub data: std::path::PathBuf,
+    /// Which task types to keep.
+    #[serde(serialize_with = "crate::pipeline::stage::by_name")]
+    pub task: TaskFilter,
+    /// Splits to read; `None` reads every split folder present.
+    pub splits: Option<Vec<String>>,
+}
+
+impl Source {
+    /// The run of stage `name` over these episodes.
+    pub fn episodes(&self, name: &'static str) -> Episodes<'_> {
+        Episodes::new(
+            name,
+            &self.data,
+            self.splits.as_deref(),
+            Keep::Task(&self.task),
+        )
+    }
+}
+
 /// Which valid episodes a stage keeps (the shards are balanced by them).
 #[derive(Debug, Clone, Copy)]
 pub enum Keep<'a> {
@@ -103,6 +128,9 @@ pub struct Episodes<'a> {
     pub splits: Option<&'a [String]>,
     /// Which valid episodes the stage keeps.
     pub keep: Keep<'a>,
+    /// Print each rejection on stderr as it is recorded (a stage that goes
+    /// over the same episodes again says them once).
+    pub print: bool,
 }
 
 /// What a drive went over.
@@ -133,6 +161,7 @@ impl<'a> Episodes<'a> {
             data,
             splits,
             keep,
+            print: true,
         }
     }
 
@@ -169,7 +198,11 @@ impl<'a> Episodes<'a> {
                 None => (read.rejection, Some(read.work)),
             };
             if let Some(e) = &rejection {
-                report.record(&episode.path, e, |line| pb.suspend(|| eprintln!("{line}")));
+                report.record(&episode.path, e, |line| {
+                    if self.print {
+                        pb.suspend(|| eprintln!("{line}"))
+                    }
+                });
             }
             sink(
                 Claimed {

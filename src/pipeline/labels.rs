@@ -13,10 +13,10 @@ use crate::io::parquet::{OutputFile, ShardedWriter};
 use crate::io::{outdir::Staging, IoError};
 use crate::labels::tokens::PanoramaIndex;
 use crate::labels::{episode_labels, episode_row_batch, EpisodeLabels, EpisodeRow};
-use crate::pipeline::driver::{manifest_entry, publish, Episodes, Keep, Read};
+use crate::pipeline::driver::{manifest_entry, publish, Read, Source};
 use crate::pipeline::report::RunReport;
 use crate::pipeline::shard;
-use crate::pipeline::stage::{by_name, Outcome, StageConfig, StageCtx};
+use crate::pipeline::stage::{Outcome, StageConfig, StageCtx};
 use crate::schema;
 
 /// The tables this stage owns under `OUT` (`examples` only with
@@ -26,16 +26,12 @@ pub const TABLES: [&str; 4] = ["steps", "subgoals", "episodes", "examples"];
 /// A validated `labels` configuration.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct LabelsConfig {
-    /// json_2.1.0 root (split folders below it).
-    pub data: PathBuf,
+    /// The episodes read.
+    #[serde(flatten)]
+    pub source: Source,
     /// Output root.
     #[serde(skip)]
     pub out: PathBuf,
-    /// Which task types to keep.
-    #[serde(serialize_with = "by_name")]
-    pub task: TaskFilter,
-    /// Splits to read; `None` reads every split folder present.
-    pub splits: Option<Vec<String>>,
     /// Episodes per Parquet shard.
     pub episodes_per_shard: usize,
     /// `OUT/panoramas` of a `panoramas` run: adds the `tokens` column.
@@ -56,7 +52,7 @@ impl StageConfig for LabelsConfig {
     ];
 
     fn inputs(&self) -> Vec<(&'static str, &Path)> {
-        let mut v = vec![("--data", self.data.as_path())];
+        let mut v = vec![("--data", self.source.data.as_path())];
         v.extend(self.panoramas.as_deref().map(|p| ("--panoramas", p)));
         v
     }
@@ -202,12 +198,7 @@ fn work(r: &EpisodeRef, task: &TaskFilter, panoramas: Option<&PanoramaIndex>) ->
 /// Runs the stage.
 pub fn run(cfg: &LabelsConfig, ctx: &StageCtx) -> Result<LabelsSummary, StageError> {
     let start = Instant::now();
-    let episodes = Episodes::new(
-        "labels",
-        &cfg.data,
-        cfg.splits.as_deref(),
-        Keep::Task(&cfg.task),
-    );
+    let episodes = cfg.source.episodes("labels");
     let all = episodes.list()?;
     let panoramas = cfg
         .panoramas
@@ -260,7 +251,7 @@ pub fn run(cfg: &LabelsConfig, ctx: &StageCtx) -> Result<LabelsSummary, StageErr
         all,
         ctx,
         &mut report,
-        |r| work(r, &cfg.task, panoramas.as_ref()),
+        |r| work(r, &cfg.source.task, panoramas.as_ref()),
         |c, report| {
             let row = match c.work {
                 Some(Work::Labelled(mut row, labels, missing_end)) => {

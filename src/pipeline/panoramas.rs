@@ -15,13 +15,12 @@ use arrow::buffer::OffsetBuffer;
 use serde_json::json;
 
 use crate::alfred::source::{read_episode_full, EpisodeRef};
-use crate::alfred::task::TaskFilter;
 use crate::alfred::traj::{Episode, Parsed, Reason, Rejection};
 use crate::detect::{Detection, Detector};
 use crate::geometry::view_camera;
 use crate::io::parquet::{OutputFile, ShardedWriter};
 use crate::io::{outdir::Staging, IoError};
-use crate::pipeline::driver::{manifest_entry, publish, Episodes, Keep, Read};
+use crate::pipeline::driver::{manifest_entry, publish, Read, Source};
 use crate::pipeline::labels::StageError;
 use crate::pipeline::report::RunReport;
 use crate::pipeline::shard;
@@ -57,18 +56,14 @@ impl std::fmt::Display for Steps {
 /// A validated `panoramas` configuration.
 #[derive(serde::Serialize)]
 pub struct PanoramasConfig {
-    /// json_2.1.0 root.
-    pub data: PathBuf,
+    /// The episodes read.
+    #[serde(flatten)]
+    pub source: Source,
     /// Layouts folder.
     pub layouts: PathBuf,
     /// Output root.
     #[serde(skip)]
     pub out: PathBuf,
-    /// Task filter.
-    #[serde(serialize_with = "by_name")]
-    pub task: TaskFilter,
-    /// Splits (`None`: all present).
-    pub splits: Option<Vec<String>>,
     /// Which steps.
     #[serde(serialize_with = "by_name")]
     pub steps: Steps,
@@ -119,7 +114,7 @@ impl StageConfig for PanoramasConfig {
 
     fn inputs(&self) -> Vec<(&'static str, &Path)> {
         let mut v = vec![
-            ("--data", self.data.as_path()),
+            ("--data", self.source.data.as_path()),
             ("--layouts", &self.layouts),
         ];
         v.extend(self.sizes_file.as_deref().map(|p| ("--sizes", p)));
@@ -330,7 +325,7 @@ fn work(
     };
     let rejected =
         |reason, detail| Read::rejected(ep.task_id.clone(), Rejection { reason, detail }, Ok(None));
-    if !cfg.task.keeps(&ep.task_type) {
+    if !cfg.source.task.keeps(&ep.task_type) {
         return rejected(Reason::TaskFilter, String::new());
     }
     let fp = plans.get(&ep.floor_plan);
@@ -418,12 +413,7 @@ impl PanoramasSummary {
 /// Runs the stage.
 pub fn run(cfg: &PanoramasConfig, ctx: &StageCtx) -> Result<PanoramasSummary, StageError> {
     let start = Instant::now();
-    let episodes = Episodes::new(
-        "panoramas",
-        &cfg.data,
-        cfg.splits.as_deref(),
-        Keep::Task(&cfg.task),
-    );
+    let episodes = cfg.source.episodes("panoramas");
     let all = episodes.list()?;
     let names: HashMap<PathBuf, String> = frames_names(&all)
         .into_iter()

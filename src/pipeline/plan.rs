@@ -391,10 +391,12 @@ mod tests {
                     .map(|i| PathBuf::from(&argv[i + 1]))
             };
             Ok(Box::new(crate::pipeline::labels::LabelsConfig {
-                data: get("--data").unwrap_or_default(),
+                source: crate::pipeline::driver::Source {
+                    data: get("--data").unwrap_or_default(),
+                    task: crate::alfred::task::TaskFilter::All,
+                    splits: None,
+                },
                 out: get("--out").unwrap_or_default(),
-                task: crate::alfred::task::TaskFilter::All,
-                splits: None,
                 episodes_per_shard: 1000,
                 panoramas: get("--panoramas"),
             }))
