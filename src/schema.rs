@@ -34,6 +34,209 @@ pub fn batch(
     })
 }
 
+/// A Rust value that is one Arrow cell: its column's type and nullability
+/// (`Option` is a nullable column), and how a column of such values is
+/// built. A row type declared with [`row_table!`] gets its fields and its
+/// columns from these, so its schema and its builder cannot disagree.
+pub trait Cell {
+    /// The column's Arrow type.
+    const TYPE: DataType;
+    /// Whether the column holds nulls.
+    const NULLABLE: bool;
+    /// A column of `values`.
+    fn column<'a>(values: impl Iterator<Item = &'a Self>) -> arrow::array::ArrayRef
+    where
+        Self: 'a;
+}
+
+macro_rules! cell {
+    ($t:ty, $dt:expr, $array:ty, $get:expr, $opt_get:expr) => {
+        impl Cell for $t {
+            const TYPE: DataType = $dt;
+            const NULLABLE: bool = false;
+            fn column<'a>(values: impl Iterator<Item = &'a Self>) -> arrow::array::ArrayRef {
+                Arc::new(<$array>::from_iter(values.map($get).map(Some)))
+            }
+        }
+        impl Cell for Option<$t> {
+            const TYPE: DataType = $dt;
+            const NULLABLE: bool = true;
+            fn column<'a>(values: impl Iterator<Item = &'a Self>) -> arrow::array::ArrayRef {
+                Arc::new(<$array>::from_iter(values.map($opt_get)))
+            }
+        }
+    };
+}
+
+cell!(
+    String,
+    DataType::Utf8,
+    arrow::array::StringArray,
+    |v: &String| v.as_str(),
+    |v: &Option<String>| v.as_deref()
+);
+cell!(
+    i32,
+    DataType::Int32,
+    arrow::array::Int32Array,
+    |v: &i32| *v,
+    |v: &Option<i32>| *v
+);
+cell!(
+    bool,
+    DataType::Boolean,
+    arrow::array::BooleanArray,
+    |v: &bool| *v,
+    |v: &Option<bool>| *v
+);
+cell!(
+    f64,
+    DataType::Float64,
+    arrow::array::Float64Array,
+    |v: &f64| *v,
+    |v: &Option<f64>| *v
+);
+
+/// Declares a table's row type: a struct whose fields, in order, are the
+/// table's columns (a field marked `[skip]` is carried, not written), with
+/// `fields()` for the schema and `columns(rows)` for a batch.
+macro_rules! row_table {
+    (
+        $(#[$m:meta])*
+        pub struct $name:ident {
+            $( $(#[$fm:meta])* $([$skip:ident])? pub $f:ident : $t:ty, )*
+        }
+    ) => {
+        $(#[$m])*
+        pub struct $name {
+            $( $(#[$fm])* pub $f: $t, )*
+        }
+
+        impl $name {
+            /// The table's fields, in column order.
+            #[allow(clippy::vec_init_then_push)]
+            pub fn fields() -> Vec<Field> {
+                let mut v = Vec::new();
+                $( row_table!(@field v $($skip)? ; $f, $t); )*
+                v
+            }
+
+            /// The columns of `rows`, in the order of the fields.
+            #[allow(clippy::vec_init_then_push)]
+            pub fn columns(rows: &[Self]) -> Vec<arrow::array::ArrayRef> {
+                let mut v = Vec::new();
+                $( row_table!(@column v rows $($skip)? ; $f, $t); )*
+                v
+            }
+        }
+    };
+    (@field $v:ident ; $f:ident, $t:ty) => {
+        $v.push(Field::new(stringify!($f), <$t as Cell>::TYPE, <$t as Cell>::NULLABLE));
+    };
+    (@field $v:ident skip ; $f:ident, $t:ty) => {};
+    (@column $v:ident $rows:ident ; $f:ident, $t:ty) => {
+        $v.push(<$t as Cell>::column($rows.iter().map(|r| &r.$f)));
+    };
+    (@column $v:ident $rows:ident skip ; $f:ident, $t:ty) => {};
+}
+
+row_table! {
+    /// One row of the `subgoals` table: a granular instruction example.
+    #[derive(Debug, Clone, Default, PartialEq)]
+    pub struct SubgoalRow {
+        /// Split folder.
+        pub split: String,
+        /// Episode.
+        pub task_id: String,
+        /// Annotation index.
+        pub repeat_idx: i32,
+        /// Subgoal index.
+        pub high_idx: i32,
+        /// The subgoal's `planner_action.action`.
+        pub subgoal_type: String,
+        /// `high_descs[high_idx]`.
+        pub instruction: String,
+        /// `high_descs[high_idx + 1]` (none after the last).
+        pub next_instruction: Option<String>,
+        /// The annotation's goal statement.
+        pub task_desc: String,
+        /// First low action of the subgoal.
+        pub start_t: i32,
+        /// One past its last low action.
+        pub end_t: i32,
+    }
+}
+
+row_table! {
+    /// One row of the `episodes` table.
+    #[derive(Debug, Clone, Default, PartialEq)]
+    pub struct EpisodeRow {
+        /// Split folder.
+        pub split: String,
+        /// `task_id`, or the trial folder name when the file could not tell.
+        pub task_id: String,
+        /// ALFRED task type.
+        pub task_type: Option<String>,
+        /// `scene.floor_plan`.
+        pub floor_plan: Option<String>,
+        /// Expert low actions.
+        pub n_low: Option<i32>,
+        /// Subgoals without the trailing End.
+        pub n_subgoals: Option<i32>,
+        /// Turk annotations.
+        pub n_annotations: Option<i32>,
+        /// Whether the plan ends with End.
+        pub has_end: Option<bool>,
+        /// Navigation subgoals ending away from the planner's location.
+        pub location_mismatches: Option<i32>,
+        /// `ok` or the skip reason.
+        pub status: String,
+    }
+}
+
+row_table! {
+    /// One row of `per_unit.parquet`.
+    #[derive(Debug, Clone, PartialEq, Default)]
+    pub struct UnitScore {
+        /// The rollout set's `--name`.
+        pub name: String,
+        /// Split of the episode.
+        pub split: String,
+        /// Episode.
+        pub task_id: String,
+        /// The episode's task type (for the per-task-type tables; not a
+        /// column).
+        [skip] pub task_type: String,
+        /// Annotation index.
+        pub repeat_idx: i32,
+        /// `teacher_forced`, `subgoal` or `goal`.
+        pub mode: String,
+        /// Subgoal index (subgoal mode).
+        pub subgoal_idx: Option<i32>,
+        /// The subgoal's `planner_action.action`.
+        pub subgoal_type: Option<String>,
+        /// Success.
+        pub success: Option<bool>,
+        /// Path length: steps up to the success step (navigation), executed
+        /// actions (goal mode and failures).
+        pub pl: Option<i32>,
+        /// The expert's low actions in the unit.
+        pub expert_pl: Option<i32>,
+        /// success x min(1, expert_pl / pl).
+        pub spl: Option<f64>,
+        /// Action F1 (teacher forced).
+        pub f1: Option<f64>,
+        /// Exact match (teacher forced).
+        pub exact: Option<bool>,
+        /// Goal conditions met (goal mode).
+        pub gc_met: Option<i32>,
+        /// Goal conditions in all (goal mode).
+        pub gc_total: Option<i32>,
+        /// `ok` or why the unit was left out of the metrics.
+        pub status: String,
+    }
+}
+
 fn utf8(name: &str) -> Field {
     Field::new(name, DataType::Utf8, false)
 }
@@ -139,35 +342,13 @@ pub fn examples() -> SchemaRef {
 
 /// `subgoals`: one row per (episode, annotation, subgoal).
 pub fn subgoals() -> SchemaRef {
-    with_version(vec![
-        utf8("split"),
-        utf8("task_id"),
-        int32("repeat_idx"),
-        int32("high_idx"),
-        utf8("subgoal_type"),
-        utf8("instruction"),
-        Field::new("next_instruction", DataType::Utf8, true),
-        utf8("task_desc"),
-        int32("start_t"),
-        int32("end_t"),
-    ])
+    with_version(SubgoalRow::fields())
 }
 
 /// `episodes`: one row per episode read, whatever became of it. Fields that
 /// a rejected episode cannot tell are null.
 pub fn episodes() -> SchemaRef {
-    with_version(vec![
-        utf8("split"),
-        utf8("task_id"),
-        Field::new("task_type", DataType::Utf8, true),
-        Field::new("floor_plan", DataType::Utf8, true),
-        Field::new("n_low", DataType::Int32, true),
-        Field::new("n_subgoals", DataType::Int32, true),
-        Field::new("n_annotations", DataType::Int32, true),
-        Field::new("has_end", DataType::Boolean, true),
-        Field::new("location_mismatches", DataType::Int32, true),
-        utf8("status"),
-    ])
+    with_version(EpisodeRow::fields())
 }
 
 /// The struct of one detection in `panoramas.detections`.
@@ -209,25 +390,7 @@ pub fn panoramas() -> SchemaRef {
 
 /// `per_unit`: one row per evaluated rollout unit with its scores.
 pub fn per_unit() -> SchemaRef {
-    let nullable = |n: &str, t: DataType| Field::new(n, t, true);
-    with_version(vec![
-        utf8("name"),
-        utf8("split"),
-        utf8("task_id"),
-        int32("repeat_idx"),
-        utf8("mode"),
-        nullable("subgoal_idx", DataType::Int32),
-        nullable("subgoal_type", DataType::Utf8),
-        nullable("success", DataType::Boolean),
-        nullable("pl", DataType::Int32),
-        nullable("expert_pl", DataType::Int32),
-        nullable("spl", DataType::Float64),
-        nullable("f1", DataType::Float64),
-        nullable("exact", DataType::Boolean),
-        nullable("gc_met", DataType::Int32),
-        nullable("gc_total", DataType::Int32),
-        utf8("status"),
-    ])
+    with_version(UnitScore::fields())
 }
 
 /// Every table, by the name of its folder under `OUT` (and its file in `schemas/`).

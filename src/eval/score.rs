@@ -6,45 +6,7 @@ use crate::eval::goal::{goal_conditions, Targets};
 use crate::eval::rollout::{Mode, Rollout};
 use crate::nav::NavOutcome;
 
-/// One row of `per_unit.parquet`.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct UnitScore {
-    /// The rollout set's `--name`.
-    pub name: String,
-    /// Split of the episode.
-    pub split: String,
-    /// Episode.
-    pub task_id: String,
-    /// The episode's task type (for the per-task-type tables).
-    pub task_type: String,
-    /// Annotation index.
-    pub repeat_idx: i32,
-    /// `teacher_forced`, `subgoal` or `goal`.
-    pub mode: String,
-    /// Subgoal index (subgoal mode).
-    pub subgoal_idx: Option<i32>,
-    /// The subgoal's `planner_action.action`.
-    pub subgoal_type: Option<String>,
-    /// Success.
-    pub success: Option<bool>,
-    /// Path length: steps up to the success step (navigation), executed
-    /// actions (goal mode and failures).
-    pub pl: Option<i32>,
-    /// The expert's low actions in the unit.
-    pub expert_pl: Option<i32>,
-    /// success x min(1, expert_pl / pl).
-    pub spl: Option<f64>,
-    /// Action F1 (teacher forced).
-    pub f1: Option<f64>,
-    /// Exact match (teacher forced).
-    pub exact: Option<bool>,
-    /// Goal conditions met (goal mode).
-    pub gc_met: Option<i32>,
-    /// Goal conditions in all (goal mode).
-    pub gc_total: Option<i32>,
-    /// `ok` or why the unit was left out of the metrics.
-    pub status: String,
-}
+pub use crate::schema::UnitScore;
 
 /// Statuses of units left out without being bad input.
 pub const NO_SUCCESS_GIVEN: &str = "no_success_given";

@@ -14,7 +14,7 @@ use crate::alfred::traj::Episode;
 use crate::io::IoError;
 use crate::replay::{goal_angle, goal_poses, location_mismatches, replay, subgoal_spans};
 use crate::scene::state::held_objects;
-use crate::schema;
+use crate::schema::{self, SubgoalRow};
 
 /// The label rows of one episode and what was noticed on the way.
 pub struct EpisodeLabels {
@@ -156,16 +156,7 @@ pub fn episode_labels(
 fn subgoal_rows(split: &str, ep: &Episode) -> Result<(RecordBatch, usize), IoError> {
     let spans = subgoal_spans(ep);
     let k = ep.subgoals.len();
-    let mut split_b = StringBuilder::new();
-    let mut task_b = StringBuilder::new();
-    let mut rep_b = Int32Builder::new();
-    let mut hi_b = Int32Builder::new();
-    let mut sub_b = StringBuilder::new();
-    let mut ins_b = StringBuilder::new();
-    let mut next_b = StringBuilder::new();
-    let mut desc_b = StringBuilder::new();
-    let mut start_b = Int32Builder::new();
-    let mut end_b = Int32Builder::new();
+    let mut rows = Vec::new();
     let mut mismatches = 0;
     for (repeat_idx, ann) in ep.annotations.iter().enumerate() {
         if ann.high_descs.len() != k {
@@ -173,34 +164,22 @@ fn subgoal_rows(split: &str, ep: &Episode) -> Result<(RecordBatch, usize), IoErr
             continue;
         }
         for (h, sub) in ep.subgoals.iter().enumerate() {
-            split_b.append_value(split);
-            task_b.append_value(&ep.task_id);
-            rep_b.append_value(repeat_idx as i32);
-            hi_b.append_value(h as i32);
-            sub_b.append_value(&sub.planner_action);
-            ins_b.append_value(&ann.high_descs[h]);
-            next_b.append_option(ann.high_descs.get(h + 1));
-            desc_b.append_value(&ann.task_desc);
-            start_b.append_value(spans[h].0 as i32);
-            end_b.append_value(spans[h].1 as i32);
+            rows.push(SubgoalRow {
+                split: split.to_string(),
+                task_id: ep.task_id.clone(),
+                repeat_idx: repeat_idx as i32,
+                high_idx: h as i32,
+                subgoal_type: sub.planner_action.clone(),
+                instruction: ann.high_descs[h].clone(),
+                next_instruction: ann.high_descs.get(h + 1).cloned(),
+                task_desc: ann.task_desc.clone(),
+                start_t: spans[h].0 as i32,
+                end_t: spans[h].1 as i32,
+            });
         }
     }
-    let cols: Vec<ArrayRef> = vec![
-        Arc::new(split_b.finish()),
-        Arc::new(task_b.finish()),
-        Arc::new(rep_b.finish()),
-        Arc::new(hi_b.finish()),
-        Arc::new(sub_b.finish()),
-        Arc::new(ins_b.finish()),
-        Arc::new(next_b.finish()),
-        Arc::new(desc_b.finish()),
-        Arc::new(start_b.finish()),
-        Arc::new(end_b.finish()),
-    ];
-    Ok((
-        schema::batch("subgoals", schema::subgoals(), cols)?,
-        mismatches,
-    ))
+    let batch = schema::batch("subgoals", schema::subgoals(), SubgoalRow::columns(&rows))?;
+    Ok((batch, mismatches))
 }
 
 /// The `examples` rows: for every annotation with subgoal rows, one row per
@@ -262,48 +241,13 @@ fn example_rows(
     schema::batch("examples", schema::examples(), cols)
 }
 
-/// One row of the `episodes` table.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct EpisodeRow {
-    /// Split folder.
-    pub split: String,
-    /// `task_id`, or the trial folder name when the file could not tell.
-    pub task_id: String,
-    /// ALFRED task type.
-    pub task_type: Option<String>,
-    /// `scene.floor_plan`.
-    pub floor_plan: Option<String>,
-    /// Expert low actions.
-    pub n_low: Option<i32>,
-    /// Subgoals without the trailing End.
-    pub n_subgoals: Option<i32>,
-    /// Turk annotations.
-    pub n_annotations: Option<i32>,
-    /// Whether the plan ends with End.
-    pub has_end: Option<bool>,
-    /// Navigation subgoals ending away from the planner's location.
-    pub location_mismatches: Option<i32>,
-    /// `ok` or the skip reason.
-    pub status: String,
-}
+pub use crate::schema::EpisodeRow;
 
 /// A one-row `episodes` batch.
 pub fn episode_row_batch(r: &EpisodeRow) -> Result<RecordBatch, IoError> {
-    let s = |v: &str| Arc::new(arrow::array::StringArray::from(vec![v])) as ArrayRef;
-    let so =
-        |v: &Option<String>| Arc::new(arrow::array::StringArray::from(vec![v.clone()])) as ArrayRef;
-    let i = |v: Option<i32>| Arc::new(arrow::array::Int32Array::from(vec![v])) as ArrayRef;
-    let cols = vec![
-        s(&r.split),
-        s(&r.task_id),
-        so(&r.task_type),
-        so(&r.floor_plan),
-        i(r.n_low),
-        i(r.n_subgoals),
-        i(r.n_annotations),
-        Arc::new(arrow::array::BooleanArray::from(vec![r.has_end])) as ArrayRef,
-        i(r.location_mismatches),
-        s(&r.status),
-    ];
-    schema::batch("episodes", schema::episodes(), cols)
+    schema::batch(
+        "episodes",
+        schema::episodes(),
+        EpisodeRow::columns(std::slice::from_ref(r)),
+    )
 }

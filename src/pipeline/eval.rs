@@ -4,10 +4,9 @@
 
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::Instant;
 
-use arrow::array::{ArrayRef, BooleanArray, Float64Array, Int32Array, RecordBatch, StringArray};
+use arrow::array::RecordBatch;
 use serde_json::json;
 
 use crate::alfred::layout::Layout;
@@ -543,40 +542,5 @@ pub fn per_unit_parquet(rows: &[UnitScore]) -> Result<Vec<u8>, IoError> {
 
 /// The rows as one `per_unit` batch.
 pub fn per_unit_batch(rows: &[UnitScore]) -> Result<RecordBatch, IoError> {
-    let s = |f: &dyn Fn(&UnitScore) -> String| {
-        Arc::new(StringArray::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
-    };
-    let so = |f: &dyn Fn(&UnitScore) -> Option<String>| {
-        Arc::new(StringArray::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
-    };
-    let i = |f: &dyn Fn(&UnitScore) -> Option<i32>| {
-        Arc::new(Int32Array::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
-    };
-    let b = |f: &dyn Fn(&UnitScore) -> Option<bool>| {
-        Arc::new(BooleanArray::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
-    };
-    let d = |f: &dyn Fn(&UnitScore) -> Option<f64>| {
-        Arc::new(Float64Array::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
-    };
-    let cols = vec![
-        s(&|r| r.name.clone()),
-        s(&|r| r.split.clone()),
-        s(&|r| r.task_id.clone()),
-        Arc::new(Int32Array::from(
-            rows.iter().map(|r| r.repeat_idx).collect::<Vec<_>>(),
-        )) as ArrayRef,
-        s(&|r| r.mode.clone()),
-        i(&|r| r.subgoal_idx),
-        so(&|r| r.subgoal_type.clone()),
-        b(&|r| r.success),
-        i(&|r| r.pl),
-        i(&|r| r.expert_pl),
-        d(&|r| r.spl),
-        d(&|r| r.f1),
-        b(&|r| r.exact),
-        i(&|r| r.gc_met),
-        i(&|r| r.gc_total),
-        s(&|r| r.status.clone()),
-    ];
-    schema::batch("per_unit", schema::per_unit(), cols)
+    schema::batch("per_unit", schema::per_unit(), UnitScore::columns(rows))
 }
