@@ -54,14 +54,20 @@ macro_rules! cell {
         impl Cell for $t {
             const TYPE: DataType = $dt;
             const NULLABLE: bool = false;
-            fn column<'a>(values: impl Iterator<Item = &'a Self>) -> arrow::array::ArrayRef {
+            fn column<'a>(values: impl Iterator<Item = &'a Self>) -> arrow::array::ArrayRef
+            where
+                Self: 'a,
+            {
                 Arc::new(<$array>::from_iter(values.map($get).map(Some)))
             }
         }
         impl Cell for Option<$t> {
             const TYPE: DataType = $dt;
             const NULLABLE: bool = true;
-            fn column<'a>(values: impl Iterator<Item = &'a Self>) -> arrow::array::ArrayRef {
+            fn column<'a>(values: impl Iterator<Item = &'a Self>) -> arrow::array::ArrayRef
+            where
+                Self: 'a,
+            {
                 Arc::new(<$array>::from_iter(values.map($opt_get)))
             }
         }
@@ -74,6 +80,13 @@ cell!(
     arrow::array::StringArray,
     |v: &String| v.as_str(),
     |v: &Option<String>| v.as_deref()
+);
+cell!(
+    &str,
+    DataType::Utf8,
+    arrow::array::StringArray,
+    |v: &&str| *v,
+    |v: &Option<&str>| *v
 );
 cell!(
     i32,
@@ -103,16 +116,16 @@ cell!(
 macro_rules! row_table {
     (
         $(#[$m:meta])*
-        pub struct $name:ident {
+        pub struct $name:ident $(<$lt:lifetime>)? {
             $( $(#[$fm:meta])* $([$skip:ident])? pub $f:ident : $t:ty, )*
         }
     ) => {
         $(#[$m])*
-        pub struct $name {
+        pub struct $name $(<$lt>)? {
             $( $(#[$fm])* pub $f: $t, )*
         }
 
-        impl $name {
+        impl $(<$lt>)? $name $(<$lt>)? {
             /// The table's fields, in column order.
             #[allow(clippy::vec_init_then_push)]
             pub fn fields() -> Vec<Field> {
@@ -141,25 +154,26 @@ macro_rules! row_table {
 }
 
 row_table! {
-    /// One row of the `subgoals` table: a granular instruction example.
+    /// One row of the `subgoals` table: a granular instruction example
+    /// (borrowing its text from the episode).
     #[derive(Debug, Clone, Default, PartialEq)]
-    pub struct SubgoalRow {
+    pub struct SubgoalRow<'a> {
         /// Split folder.
-        pub split: String,
+        pub split: &'a str,
         /// Episode.
-        pub task_id: String,
+        pub task_id: &'a str,
         /// Annotation index.
         pub repeat_idx: i32,
         /// Subgoal index.
         pub high_idx: i32,
         /// The subgoal's `planner_action.action`.
-        pub subgoal_type: String,
+        pub subgoal_type: &'a str,
         /// `high_descs[high_idx]`.
-        pub instruction: String,
+        pub instruction: &'a str,
         /// `high_descs[high_idx + 1]` (none after the last).
-        pub next_instruction: Option<String>,
+        pub next_instruction: Option<&'a str>,
         /// The annotation's goal statement.
-        pub task_desc: String,
+        pub task_desc: &'a str,
         /// First low action of the subgoal.
         pub start_t: i32,
         /// One past its last low action.

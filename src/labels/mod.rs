@@ -165,14 +165,14 @@ fn subgoal_rows(split: &str, ep: &Episode) -> Result<(RecordBatch, usize), IoErr
         }
         for (h, sub) in ep.subgoals.iter().enumerate() {
             rows.push(SubgoalRow {
-                split: split.to_string(),
-                task_id: ep.task_id.clone(),
+                split,
+                task_id: &ep.task_id,
                 repeat_idx: repeat_idx as i32,
                 high_idx: h as i32,
-                subgoal_type: sub.planner_action.clone(),
-                instruction: ann.high_descs[h].clone(),
-                next_instruction: ann.high_descs.get(h + 1).cloned(),
-                task_desc: ann.task_desc.clone(),
+                subgoal_type: &sub.planner_action,
+                instruction: &ann.high_descs[h],
+                next_instruction: ann.high_descs.get(h + 1).map(String::as_str),
+                task_desc: &ann.task_desc,
                 start_t: spans[h].0 as i32,
                 end_t: spans[h].1 as i32,
             });
