@@ -12,7 +12,6 @@ use crate::io::write_atomic_in;
 use crate::pipeline::driver::{Episodes, Keep, Read};
 use crate::pipeline::labels::StageError;
 use crate::pipeline::report::RunReport;
-use crate::pipeline::shard::Shard;
 use crate::pipeline::stage::{by_name, MergeBy, Outcome, Stage, StageConfig, StageCtx};
 use crate::replay::subgoal_spans;
 
@@ -114,13 +113,6 @@ impl StageConfig for RolloutsConfig {
             outputs: vec![(file, None)],
             ..Outcome::of_report(&report, summary)
         })
-    }
-}
-
-impl RolloutsConfig {
-    /// The file a run in `shard` writes.
-    pub fn out_file(&self, shard: Option<Shard>) -> PathBuf {
-        Stage::out_file(self, shard)
     }
 }
 
