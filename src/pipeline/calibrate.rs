@@ -59,7 +59,7 @@ fn over_episodes<T: Send>(
         ..*episodes
     };
     episodes.drive(
-        all.to_vec(),
+        all,
         ctx,
         &mut pass,
         |r| match read_episode_full(r) {

@@ -133,21 +133,6 @@ pub struct Episodes<'a> {
     pub print: bool,
 }
 
-/// What a drive went over.
-pub struct Driven {
-    /// Every episode of the tree (shards name files from the whole list).
-    pub all: Vec<EpisodeRef>,
-    /// This shard's range of `all`.
-    pub range: std::ops::Range<usize>,
-}
-
-impl Driven {
-    /// This shard's episodes.
-    pub fn mine(&self) -> &[EpisodeRef] {
-        &self.all[self.range.clone()]
-    }
-}
-
 impl<'a> Episodes<'a> {
     /// The run of stage `name` over `splits` of `data`.
     pub fn new(
@@ -173,18 +158,18 @@ impl<'a> Episodes<'a> {
 
     /// Maps `work` over this shard's episodes of `all` and hands each
     /// result to `sink` in path order, with the claim applied and the
-    /// rejection recorded in `report`.
-    pub fn drive<W: Send>(
+    /// rejection recorded in `report`; returns this shard's episodes.
+    pub fn drive<'e, W: Send>(
         &self,
-        all: Vec<EpisodeRef>,
+        all: &'e [EpisodeRef],
         ctx: &StageCtx,
         report: &mut RunReport,
         work: impl Fn(&EpisodeRef) -> Read<W> + Sync + Send,
         mut sink: impl FnMut(Claimed<'_, W>, &mut RunReport) -> Result<(), StageError>,
-    ) -> Result<Driven, StageError> {
+    ) -> Result<&'e [EpisodeRef], StageError> {
         let keep = self.keep;
-        let (range, mut first) = shard::select(&all, ctx.shard, ctx.jobs, &move |p| keep.keeps(p));
-        let refs = &all[range.clone()];
+        let (range, mut first) = shard::select(all, ctx.shard, ctx.jobs, &move |p| keep.keeps(p));
+        let refs = &all[range];
         let pb = crate::pipeline::progress::bar(refs.len() as u64, self.name, ctx.progress);
         let mut index = 0usize;
         ordered_map(refs, ctx.jobs, &work, |read| -> Result<(), StageError> {
@@ -215,7 +200,7 @@ impl<'a> Episodes<'a> {
             )
         })?;
         pb.finish_and_clear();
-        Ok(Driven { all, range })
+        Ok(refs)
     }
 }
 

@@ -119,12 +119,12 @@ pub fn shard_records(
 ) -> anyhow::Result<Vec<Record>> {
     let mut recs = Vec::new();
     let mut problems = Vec::new();
-    let now = json!({"inputs": spec
+    let now: Vec<String> = spec
         .stage
         .inputs()
         .iter()
-        .map(|(f, p)| (format!("{f} {}", p.display()), Value::Null))
-        .collect::<serde_json::Map<_, _>>()});
+        .map(|(_, p)| p.display().to_string())
+        .collect();
     for i in 0..n {
         let sh = Shard { index: i, count: n };
         let path = record_path(&pipeline.out, &spec.name, Some(&sh.suffix()));
@@ -133,7 +133,8 @@ pub fn shard_records(
             continue;
         };
         let same_flags = rec.inputs_json.get("config").is_some_and(|c| {
-            without_inputs(c, &rec.inputs_json) == without_inputs(&spec.stage.config(), &now)
+            without_inputs(c, &recorded_input_paths(&rec))
+                == without_inputs(&spec.stage.config(), &now)
         }) && rec.inputs_json.get("out") == Some(&json!(spec.stage.out()));
         if !same_flags {
             problems.push(format!("shard {sh}: made with other flags"));
@@ -270,22 +271,26 @@ fn differing_inputs(recs: &[Record], now: &Inputs) -> Vec<String> {
     lines
 }
 
-/// A config with the input paths a fingerprint's `inputs` name (keys
-/// `flag path`) blanked: shards run on different machines may read the
-/// same inputs under other paths.
-fn without_inputs(config: &Value, fingerprint_json: &Value) -> Value {
-    let paths: Vec<&str> = fingerprint_json
+/// The input paths a shard record's fingerprint names (its `inputs` keys
+/// are `flag path`).
+fn recorded_input_paths(rec: &Record) -> Vec<String> {
+    rec.inputs_json
         .get("inputs")
         .and_then(Value::as_object)
         .map(|m| {
             m.keys()
-                .filter_map(|k| k.split_once(' ').map(|(_, p)| p))
+                .filter_map(|k| k.split_once(' ').map(|(_, p)| p.to_string()))
                 .collect()
         })
-        .unwrap_or_default();
-    fn blank(v: &Value, paths: &[&str]) -> Value {
+        .unwrap_or_default()
+}
+
+/// A config with the input `paths` blanked: shards run on different
+/// machines may read the same inputs under other paths.
+fn without_inputs(config: &Value, paths: &[String]) -> Value {
+    fn blank(v: &Value, paths: &[String]) -> Value {
         match v {
-            Value::String(s) if paths.contains(&s.as_str()) => Value::String("<input>".into()),
+            Value::String(s) if paths.contains(s) => Value::String("<input>".into()),
             Value::Array(a) => Value::Array(a.iter().map(|x| blank(x, paths)).collect()),
             Value::Object(o) => Value::Object(
                 o.iter()
@@ -295,5 +300,5 @@ fn without_inputs(config: &Value, fingerprint_json: &Value) -> Value {
             other => other.clone(),
         }
     }
-    blank(config, &paths)
+    blank(config, paths)
 }

@@ -248,7 +248,7 @@ pub fn run(cfg: &LabelsConfig, ctx: &StageCtx) -> Result<LabelsSummary, StageErr
 
     let mut report = RunReport::default();
     episodes.drive(
-        all,
+        &all,
         ctx,
         &mut report,
         |r| work(r, &cfg.source.task, panoramas.as_ref()),

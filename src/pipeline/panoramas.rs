@@ -415,10 +415,7 @@ pub fn run(cfg: &PanoramasConfig, ctx: &StageCtx) -> Result<PanoramasSummary, St
     let start = Instant::now();
     let episodes = cfg.source.episodes("panoramas");
     let all = episodes.list()?;
-    let names: HashMap<PathBuf, String> = frames_names(&all)
-        .into_iter()
-        .map(|(p, n)| (p.to_path_buf(), n))
-        .collect();
+    let names = frames_names(&all);
     std::fs::create_dir_all(&cfg.out).map_err(|e| IoError::file(&cfg.out, e))?;
     let staging = Staging::new(&cfg.out, &shard::stage_dir("panoramas", ctx.shard))?;
     let mut writer = ShardedWriter::new(
@@ -436,11 +433,11 @@ pub fn run(cfg: &PanoramasConfig, ctx: &StageCtx) -> Result<PanoramasSummary, St
     let mut report = RunReport::default();
     let mut frames = Vec::new();
     let mut views = 0u64;
-    let driven = episodes.drive(
-        all,
+    let mine = episodes.drive(
+        &all,
         ctx,
         &mut report,
-        |r| work(r, &names[&r.path], cfg, &plans, frames_root),
+        |r| work(r, &names[r.path.as_path()], cfg, &plans, frames_root),
         |c, report| {
             if let Some((batch, n, f)) = c.work.transpose()?.flatten() {
                 writer.write_episode(&batch)?;
@@ -464,10 +461,9 @@ pub fn run(cfg: &PanoramasConfig, ctx: &StageCtx) -> Result<PanoramasSummary, St
         Some(sh) => {
             // This shard's episodes' MCAPs are replaced (removed when the
             // episode is now rejected); the other shards' stay.
-            let mine: HashSet<String> = driven
-                .mine()
+            let mine: HashSet<String> = mine
                 .iter()
-                .map(|r| names[&r.path]["frames/".len()..].to_string())
+                .map(|r| names[r.path.as_path()]["frames/".len()..].to_string())
                 .collect();
             staging.commit_merge(tables, &|table, f| {
                 if table == "frames" {

@@ -159,7 +159,7 @@ pub fn run(cfg: &RolloutsConfig, ctx: &StageCtx) -> Result<(RunReport, usize), S
     let mut n = 0;
     let mut report = RunReport::default();
     episodes.drive(
-        episodes.list()?,
+        &episodes.list()?,
         ctx,
         &mut report,
         |r| match read_episode(r) {

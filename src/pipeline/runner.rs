@@ -252,11 +252,8 @@ pub fn run(opts: &RunOptions, commands: &dyn Commands) -> anyhow::Result<RunSumm
                 _ => {
                     let ctx = StageCtx {
                         shard: shard.filter(|_| spec.stage.shardable()),
-                        jobs: opts
-                            .jobs
-                            .unwrap_or_else(crate::pipeline::stage::default_jobs),
-                        progress: opts.progress,
                         tmp_dir: Some(tmp.clone()),
+                        ..StageCtx::new(opts.jobs, opts.progress)
                     };
                     let outcome = spec.stage.run(&ctx)?;
                     record_of(&outcome, covered, fp)?
