@@ -173,6 +173,9 @@ pub fn focal_px() -> f64 {
     (IMAGE_SIZE / 2.0) / (FOV_DEG / 2.0).to_radians().tan()
 }
 
+/// Views per panorama (45 degrees apart).
+pub const VIEWS: u8 = 8;
+
 /// The camera of panorama view `view` (0..7, 45 degrees apart) at a pose.
 pub fn view_camera(pose: &Pose, y_agent: f64, view: u8) -> Camera {
     let rot = (pose.rotation as f64 + 45.0 * view as f64) % 360.0;

@@ -3,12 +3,17 @@
 //! Learning to Localize in Embodied Instruction Following".
 //!
 //! Data flow: `alfred` reads episodes, `replay` replays expert trajectories,
-//! `labels` turns them into rows, `io` writes Parquet and the manifest,
-//! `pipeline` runs stages; the binary's `cli` maps flags to stage configs.
+//! `scene`, `render` and `detect` make the proxy world and its views,
+//! `labels` and `eval` turn them into rows and metrics, `fit` learns the
+//! proxy world from the data, `io` and `export` write Parquet, MCAP and the
+//! dataset card, `pipeline` (the runner) runs `stages` (one per command);
+//! the binary's `cli` maps flags to stage configs.
 
 pub mod alfred;
 pub mod detect;
 pub mod eval;
+pub mod export;
+pub mod fit;
 pub mod geometry;
 pub mod io;
 pub mod labels;
@@ -18,3 +23,4 @@ pub mod render;
 pub mod replay;
 pub mod scene;
 pub mod schema;
+pub mod stages;

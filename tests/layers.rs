@@ -3,6 +3,10 @@
 //! sideways, so the top-level modules form an acyclic graph and each file's
 //! layer is known.
 //!
+//! `pipeline` is the runner: it sits below `stages`, so it can never name
+//! a stage (it knows them through the `Stage` trait and the registry the
+//! binary hands it), and no stage names another (one file per command).
+//!
 //! `cli` is the binary's own module (src/main.rs): no library module can
 //! name it, and only it uses clap (the stage commands' flags are its own;
 //! the library gets typed configs).
@@ -17,8 +21,9 @@ const LAYERS: &[&[&str]] = &[
     &["replay", "nav", "scene"],
     &["render"],
     &["detect"],
-    &["labels", "eval"],
+    &["labels", "eval", "fit", "export"],
     &["pipeline"],
+    &["stages"],
     &["cli"],
 ];
 
@@ -157,4 +162,80 @@ fn every_top_level_module_has_a_layer() {
             layer_of(m);
         }
     }
+}
+
+/// The second-level module a `crate::stages::...` or `super::...` path in a
+/// stage file names, if any.
+fn stage_paths(text: &str) -> BTreeSet<String> {
+    let mut out = BTreeSet::new();
+    for prefix in ["crate::stages::", "super::"] {
+        for (i, _) in text.match_indices(prefix) {
+            let rest = &text[i + prefix.len()..];
+            let mut names = Vec::new();
+            if let Some(group) = rest.strip_prefix('{') {
+                let end = group.find('}').unwrap_or(group.len());
+                names.extend(group[..end].split(',').map(str::trim));
+            } else {
+                names.push(rest);
+            }
+            for n in names {
+                let name: String = n
+                    .chars()
+                    .take_while(|c| c.is_alphanumeric() || *c == '_')
+                    .collect();
+                out.insert(name);
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn no_stage_names_another() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("src/stages");
+    let mut files = Vec::new();
+    rust_files(&dir, &mut files);
+    let stages: BTreeSet<String> = files
+        .iter()
+        .map(|f| f.file_stem().unwrap().to_string_lossy().to_string())
+        .filter(|s| s != "mod")
+        .collect();
+    assert!(stages.len() >= 6, "stages found: {stages:?}");
+    let mut bad = Vec::new();
+    for f in &files {
+        let me = f.file_stem().unwrap().to_string_lossy().to_string();
+        if me == "mod" {
+            continue;
+        }
+        let text = std::fs::read_to_string(f).unwrap();
+        // A stage's own unit tests (`use super::*`) name the stage itself.
+        for other in stage_paths(&text) {
+            if stages.contains(&other) && other != me {
+                bad.push(format!("src/stages/{me}.rs names the stage {other}"));
+            }
+        }
+    }
+    assert!(bad.is_empty(), "stages that name another:\n{}", bad.join("\n"));
+}
+
+#[test]
+fn the_stage_check_sees_a_stage_naming_another() {
+    // The check above must be able to fail.
+    let names = stage_paths("use crate::stages::panoramas::X;\nuse super::{labels, eval};");
+    for n in ["panoramas", "labels", "eval"] {
+        assert!(names.contains(n), "{names:?}");
+    }
+}
+
+#[test]
+fn the_runner_never_names_a_stage() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let edges = edges(&src);
+    let bad: Vec<_> = edges
+        .iter()
+        .filter(|((from, to), _)| from == "pipeline" && to == "stages")
+        .map(|(_, file)| file.clone())
+        .collect();
+    assert!(bad.is_empty(), "runner files that name a stage: {bad:?}");
+    assert!(layer_of("pipeline") < layer_of("stages"));
 }

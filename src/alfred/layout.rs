@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use crate::geometry::to_grid;
 
 /// A problem with a layout file.
-#[derive(Debug, thiserror::Error)]
+#[derive(Debug, Clone, thiserror::Error)]
 #[error("{path}: {message}")]
 pub struct LayoutError {
     /// The file.

@@ -184,29 +184,29 @@ pub fn list_episodes(
     Ok(refs)
 }
 
-/// The per-episode file cap, bytes (`--max-file-mb`).
-static MAX_FILE_BYTES: std::sync::atomic::AtomicU64 =
-    std::sync::atomic::AtomicU64::new(DEFAULT_MAX_FILE_MB << 20);
-
 /// The default per-file cap in MB (the largest real episode is 0.86 MB).
 pub const DEFAULT_MAX_FILE_MB: u64 = 64;
 
-/// Sets the cap on what is read of one input file (episode, rollout line).
-pub fn set_max_file_bytes(bytes: u64) {
-    MAX_FILE_BYTES.store(bytes, std::sync::atomic::Ordering::Relaxed);
-}
-
-/// The cap on what is read of one input file.
-pub fn max_file_bytes() -> u64 {
-    MAX_FILE_BYTES.load(std::sync::atomic::Ordering::Relaxed)
+/// The cap in bytes of `--max-file-mb MB`.
+pub fn cap_bytes(max_file_mb: u64) -> u64 {
+    max_file_mb.saturating_mul(1 << 20)
 }
 
 /// Why an input file was not read.
 #[derive(Debug, thiserror::Error)]
 pub enum ReadError {
-    /// It cannot be opened or read, or is not a regular file.
-    #[error("{0}")]
-    Unreadable(String),
+    /// It cannot be opened.
+    #[error("cannot open: {0}")]
+    Open(std::io::Error),
+    /// Its metadata cannot be read.
+    #[error("cannot stat: {0}")]
+    Stat(std::io::Error),
+    /// It is not a regular file (a folder, a FIFO, a socket, a device).
+    #[error("not a regular file ({0})")]
+    NotRegular(&'static str),
+    /// Reading it failed.
+    #[error("cannot read: {0}")]
+    Read(std::io::Error),
     /// It is larger than the cap.
     #[error("{size} bytes, more than the {cap}-byte cap (--max-file-mb)")]
     TooLarge {
@@ -220,7 +220,10 @@ pub enum ReadError {
 impl From<ReadError> for Rejection {
     fn from(e: ReadError) -> Rejection {
         let reason = match e {
-            ReadError::Unreadable(_) => Reason::Unreadable,
+            ReadError::Open(_)
+            | ReadError::Stat(_)
+            | ReadError::NotRegular(_)
+            | ReadError::Read(_) => Reason::Unreadable,
             ReadError::TooLarge { .. } => Reason::TooLarge,
         };
         Rejection {
@@ -231,8 +234,8 @@ impl From<ReadError> for Rejection {
 }
 
 /// Opens a regular file for reading without ever blocking (a FIFO is
-/// refused, not waited on) and checks its size against the cap.
-pub fn open_regular(path: &Path) -> Result<(std::fs::File, u64), ReadError> {
+/// refused, not waited on) and checks its size against `cap` bytes.
+pub fn open_regular(path: &Path, cap: u64) -> Result<(std::fs::File, u64), ReadError> {
     use std::os::unix::fs::OpenOptionsExt;
     /// Linux's O_NONBLOCK: opening a FIFO returns at once.
     const O_NONBLOCK: i32 = 0o4000;
@@ -240,10 +243,10 @@ pub fn open_regular(path: &Path) -> Result<(std::fs::File, u64), ReadError> {
         .read(true)
         .custom_flags(O_NONBLOCK)
         .open(path)
-        .map_err(|e| ReadError::Unreadable(format!("cannot open: {e}")))?;
+        .map_err(ReadError::Open)?;
     let meta = file
         .metadata()
-        .map_err(|e| ReadError::Unreadable(format!("cannot stat: {e}")))?;
+        .map_err(ReadError::Stat)?;
     if !meta.is_file() {
         let what = if meta.is_dir() {
             "a folder"
@@ -258,11 +261,8 @@ pub fn open_regular(path: &Path) -> Result<(std::fs::File, u64), ReadError> {
                 "a device"
             }
         };
-        return Err(ReadError::Unreadable(format!(
-            "not a regular file ({what})"
-        )));
+        return Err(ReadError::NotRegular(what));
     }
-    let cap = max_file_bytes();
     if meta.len() > cap {
         return Err(ReadError::TooLarge {
             size: meta.len(),
@@ -279,18 +279,22 @@ thread_local! {
     static READ_BUF: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
-/// Reads a whole regular file (at most the cap) into this thread's
+/// Reads a whole regular file (at most `cap` bytes) into this thread's
 /// reusable buffer and hands it to `f`.
-pub fn with_file_bytes<R>(path: &Path, f: impl FnOnce(&[u8]) -> R) -> Result<R, ReadError> {
+pub fn with_file_bytes<R>(
+    path: &Path,
+    cap: u64,
+    f: impl FnOnce(&[u8]) -> R,
+) -> Result<R, ReadError> {
     use std::io::Read;
-    let (file, cap) = open_regular(path)?;
+    let (file, cap) = open_regular(path, cap)?;
     READ_BUF.with(|cell| {
         let mut buf = cell.borrow_mut();
         buf.clear();
         // A file that grows after the size check is still cut at the cap.
         file.take(cap + 1)
             .read_to_end(&mut buf)
-            .map_err(|e| ReadError::Unreadable(format!("cannot read: {e}")))?;
+            .map_err(ReadError::Read)?;
         if buf.len() as u64 > cap {
             return Err(ReadError::TooLarge {
                 size: buf.len() as u64,
@@ -317,14 +321,15 @@ fn check_plan(split: &str, parsed: Parsed) -> Result<Parsed, Rejection> {
     }
 }
 
-/// Reads and parses one episode file.
-pub fn read_episode(r: &EpisodeRef) -> Result<Parsed, Rejection> {
-    check_plan(&r.split, with_file_bytes(&r.path, traj::parse)??)
+/// Reads and parses one episode file of at most `cap` bytes.
+pub fn read_episode(r: &EpisodeRef, cap: u64) -> Result<Parsed, Rejection> {
+    check_plan(&r.split, with_file_bytes(&r.path, cap, traj::parse)??)
 }
 
-/// Reads and parses one episode file with its scene objects and boxes.
-pub fn read_episode_full(r: &EpisodeRef) -> Result<Parsed, Rejection> {
-    check_plan(&r.split, with_file_bytes(&r.path, traj::parse_full)??)
+/// Reads and parses one episode file of at most `cap` bytes with its
+/// scene objects and boxes.
+pub fn read_episode_full(r: &EpisodeRef, cap: u64) -> Result<Parsed, Rejection> {
+    check_plan(&r.split, with_file_bytes(&r.path, cap, traj::parse_full)??)
 }
 
 /// Maps `f` over `items` in parallel on `jobs` threads and hands the results

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
-use alfred_prep::pipeline::calibrate::{run as run_stage, CalibrateConfig};
+use alfred_prep::stages::calibrate::{run as run_stage, CalibrateConfig};
 
 /// Fit the proxy renderer's box sizes from ALFRED's interaction boxes.
 ///
@@ -44,7 +44,7 @@ pub struct CalibrateArgs {
 }
 
 /// Runs `calibrate`.
-pub fn run(a: CalibrateArgs) -> anyhow::Result<u8> {
+pub fn run(a: CalibrateArgs, settings: super::Settings) -> anyhow::Result<u8> {
     let inputs = [
         ("--data", a.scene.data().as_path()),
         ("--layouts", a.scene.layouts.as_path()),
@@ -67,6 +67,7 @@ pub fn run(a: CalibrateArgs) -> anyhow::Result<u8> {
         report_out: a.report_out,
         samples_out: a.samples_out,
         refine: a.refine,
+        max_file_mb: settings.max_file_mb,
     };
     let ctx = a.workers.ctx(None);
     let (table, md, report) = run_stage(&cfg, &ctx).context("calibrate")?;

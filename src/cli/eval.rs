@@ -1,12 +1,10 @@
 //! `alfred-prep eval`.
 
-use std::collections::HashMap;
 use std::path::PathBuf;
 
-use anyhow::Context;
 use clap::Args;
 
-use alfred_prep::pipeline::eval::EvalConfig;
+use alfred_prep::stages::eval::EvalConfig;
 use alfred_prep::pipeline::stage::{Stage, StageCtx};
 
 use super::{StageArgs, Workers};
@@ -42,23 +40,10 @@ pub struct EvalArgs {
     workers: Workers,
 }
 
-fn read_grid(path: &PathBuf) -> anyhow::Result<HashMap<String, Vec<(i32, i32)>>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
-    let v: HashMap<String, Vec<[i32; 2]>> = serde_json::from_str(&text).with_context(|| {
-        format!(
-            "{}: expected {{\"FloorPlanN\": [[gx, gz], ...]}}",
-            path.display()
-        )
-    })?;
-    Ok(v.into_iter()
-        .map(|(k, cells)| (k, cells.into_iter().map(|[x, z]| (x, z)).collect()))
-        .collect())
-}
-
 impl StageArgs for EvalArgs {
     const NAME: &'static str = "eval";
 
-    fn into_stage(self) -> anyhow::Result<(Box<dyn Stage>, StageCtx)> {
+    fn into_stage(self, settings: super::Settings) -> anyhow::Result<(Box<dyn Stage>, StageCtx)> {
         let a = self;
         if !a.name.is_empty() && a.name.len() != a.rollouts.len() {
             anyhow::bail!(
@@ -92,13 +77,8 @@ impl StageArgs for EvalArgs {
             data: a.scene.data().clone(),
             layouts: a.scene.layouts,
             rollouts,
-            grid: a
-                .grid
-                .as_ref()
-                .map(read_grid)
-                .transpose()?
-                .unwrap_or_default(),
-            grid_file: a.grid,
+            grid: a.grid,
+            max_file_mb: settings.max_file_mb,
             out: a.out,
         };
         Ok((Box::new(cfg), a.workers.ctx(None)))

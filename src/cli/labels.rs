@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use alfred_prep::pipeline::labels::LabelsConfig;
+use alfred_prep::stages::labels::LabelsConfig;
 use alfred_prep::pipeline::stage::{Stage, StageCtx};
 
 use super::{Sharding, StageArgs, Workers};
@@ -46,10 +46,10 @@ pub struct LabelsArgs {
 impl StageArgs for LabelsArgs {
     const NAME: &'static str = "labels";
 
-    fn into_stage(self) -> anyhow::Result<(Box<dyn Stage>, StageCtx)> {
+    fn into_stage(self, settings: super::Settings) -> anyhow::Result<(Box<dyn Stage>, StageCtx)> {
         let ctx = self.workers.ctx(self.sharding.shard);
         let cfg = LabelsConfig {
-            source: self.selection.source(self.data.data),
+            source: self.selection.source(self.data.data, settings),
             out: self.out,
             episodes_per_shard: self.episodes_per_shard as usize,
             panoramas: self.panoramas,

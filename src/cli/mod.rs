@@ -68,12 +68,29 @@ pub const STAGES: [StageCommand; 5] = [
 /// A configured stage and how a direct run of it runs.
 pub type Configured = (Box<dyn Stage>, StageCtx);
 
+/// The process-wide settings (the root command's global flags): every
+/// stage config copies what it reads of them, so they are part of what its
+/// fingerprint hashes.
+#[derive(Debug, Clone, Copy)]
+pub struct Settings {
+    /// `--max-file-mb`.
+    pub max_file_mb: u64,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Settings {
+            max_file_mb: alfred_prep::alfred::source::DEFAULT_MAX_FILE_MB,
+        }
+    }
+}
+
 /// A stage command's flags: a clap struct that becomes the library's stage.
 pub trait StageArgs: Args + FromArgMatches {
     /// The command name (`labels`).
     const NAME: &'static str;
     /// The stage, and how a direct run of it runs (threads, progress, shard).
-    fn into_stage(self) -> anyhow::Result<Configured>;
+    fn into_stage(self, settings: Settings) -> anyhow::Result<Configured>;
 }
 
 /// One entry of the registry.
@@ -83,7 +100,7 @@ pub struct StageCommand {
     /// Its clap command (flags and help).
     pub command: fn() -> clap::Command,
     /// Its stage from parsed flags.
-    pub build: fn(&ArgMatches) -> anyhow::Result<Configured>,
+    pub build: fn(&ArgMatches, Settings) -> anyhow::Result<Configured>,
 }
 
 impl StageCommand {
@@ -101,17 +118,18 @@ fn command_of<A: StageArgs>() -> clap::Command {
     A::augment_args(clap::Command::new(A::NAME))
 }
 
-fn build_of<A: StageArgs>(m: &ArgMatches) -> anyhow::Result<Configured> {
+fn build_of<A: StageArgs>(m: &ArgMatches, settings: Settings) -> anyhow::Result<Configured> {
     let args = A::from_arg_matches(m).map_err(|e| clap_error(&e))?;
-    args.into_stage()
+    args.into_stage(settings)
 }
 
 fn clap_error(e: &clap::Error) -> anyhow::Error {
     anyhow::anyhow!("{}", e.render().to_string().trim_end())
 }
 
-/// The registry as the pipeline runner sees it.
-pub struct Registry;
+/// The registry as the pipeline runner sees it, with the settings every
+/// stage of the run gets.
+pub struct Registry(pub Settings);
 
 impl Registry {
     fn find(command: &str) -> anyhow::Result<&'static StageCommand> {
@@ -144,7 +162,7 @@ impl Commands for Registry {
             .no_binary_name(true)
             .try_get_matches_from(argv)
             .map_err(|e| clap_error(&e))?;
-        Ok((s.build)(&m)?.0)
+        Ok((s.build)(&m, self.0)?.0)
     }
 }
 
@@ -188,11 +206,12 @@ pub struct Selection {
 
 impl Selection {
     /// The episodes of `data` they select.
-    pub fn source(&self, data: PathBuf) -> Source {
+    pub fn source(&self, data: PathBuf, settings: Settings) -> Source {
         Source {
             data,
             task: self.task.clone(),
             splits: self.splits.as_deref().map(comma_list),
+            max_file_mb: settings.max_file_mb,
         }
     }
 }
@@ -255,8 +274,8 @@ pub fn parse_jobs(s: &str) -> Result<usize, String> {
 }
 
 /// Runs a stage command given on the command line.
-fn run_stage(s: &StageCommand, m: &ArgMatches) -> anyhow::Result<u8> {
-    let (stage, ctx) = (s.build)(m)?;
+fn run_stage(s: &StageCommand, m: &ArgMatches, settings: Settings) -> anyhow::Result<u8> {
+    let (stage, ctx) = (s.build)(m, settings)?;
     let outcome = run_direct(stage.as_ref(), &ctx).context(s.name)?;
     eprintln!("{}", outcome.summary);
     Ok(outcome.exit_code)
@@ -279,18 +298,21 @@ pub fn main() -> ExitCode {
             return ExitCode::from(code);
         }
     };
-    if let Some(mb) = m.get_one::<u64>("max_file_mb") {
-        alfred_prep::alfred::source::set_max_file_bytes(mb << 20);
-    }
+    let settings = Settings {
+        max_file_mb: m
+            .get_one::<u64>("max_file_mb")
+            .copied()
+            .unwrap_or(Settings::default().max_file_mb),
+    };
     let stage = m
         .subcommand()
         .and_then(|(name, sub)| Some((STAGES.iter().find(|s| s.name == name)?, sub)));
     let result = match stage {
-        Some((s, sub)) => run_stage(s, sub),
+        Some((s, sub)) => run_stage(s, sub, settings),
         None => match Cli::from_arg_matches(&m) {
             Ok(cli) => match cli.command {
-                Command::Calibrate(a) => calibrate::run(a),
-                Command::Run(a) => run::run(a),
+                Command::Calibrate(a) => calibrate::run(a, settings),
+                Command::Run(a) => run::run(a, settings),
                 Command::Schema(a) => schema::run(a),
             },
             Err(e) => Err(clap_error(&e)),

@@ -2,13 +2,12 @@
 
 use std::path::PathBuf;
 
-use anyhow::Context;
 use clap::{Args, ValueEnum};
 
-use alfred_prep::detect::oracle::OracleDetector;
-use alfred_prep::pipeline::panoramas::{PanoramasConfig, Steps};
+use alfred_prep::detect::DetectorKind;
+use alfred_prep::stages::panoramas::{PanoramasConfig, Steps};
 use alfred_prep::pipeline::stage::{Stage, StageCtx};
-use alfred_prep::render::proxy::ProxyRenderer;
+use alfred_prep::render::RendererKind;
 use alfred_prep::scene::sizes::SizeTable;
 
 use super::{Sharding, StageArgs, Workers};
@@ -89,18 +88,13 @@ enum FramesArg {
 impl StageArgs for PanoramasArgs {
     const NAME: &'static str = "panoramas";
 
-    fn into_stage(self) -> anyhow::Result<(Box<dyn Stage>, StageCtx)> {
+    fn into_stage(self, settings: super::Settings) -> anyhow::Result<(Box<dyn Stage>, StageCtx)> {
         let a = self;
         let ctx = a.workers.ctx(a.sharding.shard);
-        let sizes = match &a.sizes {
-            Some(p) => SizeTable::from_json(
-                &std::fs::read_to_string(p).with_context(|| p.display().to_string())?,
-            )
-            .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
-            None => SizeTable::embedded(),
-        };
+        // Checked now, so a bad table is an error before anything runs.
+        let sizes = SizeTable::load(a.sizes.as_deref())?;
         let cfg = PanoramasConfig {
-            source: a.selection.source(a.scene.data().clone()),
+            source: a.selection.source(a.scene.data().clone(), settings),
             layouts: a.scene.layouts,
             out: a.out,
             steps: match a.steps {
@@ -108,12 +102,12 @@ impl StageArgs for PanoramasArgs {
                 StepsArg::All => Steps::All,
             },
             renderer: match a.renderer {
-                RendererArg::Proxy => Box::new(ProxyRenderer),
+                RendererArg::Proxy => RendererKind::Proxy,
             },
             detector: match a.detector {
-                DetectorArg::Oracle => Box::new(OracleDetector),
+                DetectorArg::Oracle => DetectorKind::Oracle,
             },
-            sizes,
+            size_table: sizes.source,
             sizes_file: a.sizes,
             episodes_per_shard: a.episodes_per_shard.max(1),
             frames_mcap: a.frames == FramesArg::Mcap,

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use clap::Args;
 
 use alfred_prep::eval::rollout::Mode;
-use alfred_prep::pipeline::rollouts::{Policy, RolloutsConfig};
+use alfred_prep::stages::rollouts::{Policy, RolloutsConfig};
 use alfred_prep::pipeline::stage::{Stage, StageCtx};
 
 use super::{comma_list, Sharding, StageArgs, Workers};
@@ -73,7 +73,7 @@ fn parse_modes(s: &str) -> Result<Modes, String> {
 impl StageArgs for RolloutsArgs {
     const NAME: &'static str = "rollouts";
 
-    fn into_stage(self) -> anyhow::Result<(Box<dyn Stage>, StageCtx)> {
+    fn into_stage(self, settings: super::Settings) -> anyhow::Result<(Box<dyn Stage>, StageCtx)> {
         let a = self;
         let ctx = a.workers.ctx(a.sharding.shard);
         let cfg = RolloutsConfig {
@@ -81,6 +81,7 @@ impl StageArgs for RolloutsArgs {
             splits: a.splits.as_deref().map(comma_list),
             policy: a.policy,
             modes: a.mode.0,
+            max_file_mb: settings.max_file_mb,
             out: a.out,
         };
         Ok((Box::new(cfg), ctx))

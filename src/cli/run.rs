@@ -69,7 +69,7 @@ fn parse_set(s: &str) -> Result<(String, String), String> {
 }
 
 /// Runs `run`.
-pub fn run(a: RunArgs) -> anyhow::Result<u8> {
+pub fn run(a: RunArgs, settings: super::Settings) -> anyhow::Result<u8> {
     let mode = match (a.shard, a.merge) {
         (Some(s), _) => Mode::Shard(s),
         (None, Some(n)) => Mode::Merge(n as usize),
@@ -83,7 +83,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<u8> {
         progress: !a.quiet,
         force: a.force,
     };
-    let summary = run_pipeline(&opts, &super::Registry)?;
+    let summary = run_pipeline(&opts, &super::Registry(settings))?;
     print!("{}", summary_table(&summary));
     if let Some(e) = &summary.error {
         eprintln!("alfred-prep: error: {e}");

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use alfred_prep::pipeline::show::ShowConfig;
+use alfred_prep::stages::show::ShowConfig;
 use alfred_prep::pipeline::stage::{Stage, StageCtx};
 use alfred_prep::scene::sizes::SizeTable;
 
@@ -30,14 +30,15 @@ pub struct ShowArgs {
 impl StageArgs for ShowArgs {
     const NAME: &'static str = "show";
 
-    fn into_stage(self) -> anyhow::Result<(Box<dyn Stage>, StageCtx)> {
+    fn into_stage(self, settings: super::Settings) -> anyhow::Result<(Box<dyn Stage>, StageCtx)> {
         let cfg = ShowConfig {
             data: self.scene.data().clone(),
             layouts: self.scene.layouts,
             task_id: self.task_id,
             t: self.t,
+            max_file_mb: settings.max_file_mb,
             out: self.out,
-            sizes: SizeTable::embedded(),
+            size_table: SizeTable::embedded().source,
         };
         Ok((Box::new(cfg), StageCtx::new(None, false)))
     }

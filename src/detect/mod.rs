@@ -26,6 +26,24 @@ pub struct Detection {
     pub score: f32,
 }
 
+/// The detectors a stage config can name (plain data: the live detector is
+/// built by [`DetectorKind::build`] inside the stage's run).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DetectorKind {
+    /// The renderer's own boxes ([`oracle::OracleDetector`]).
+    Oracle,
+}
+
+impl DetectorKind {
+    /// The detector.
+    pub fn build(self) -> Box<dyn Detector> {
+        match self {
+            DetectorKind::Oracle => Box::new(oracle::OracleDetector),
+        }
+    }
+}
+
 /// Something that finds objects in a frame.
 pub trait Detector: Sync {
     /// The detector's name (recorded in the manifest).

@@ -4,7 +4,8 @@
 use std::collections::HashSet;
 
 /// One object of THOR's metadata, with the fields the checks read.
-#[derive(Debug, Clone, PartialEq, Default)]
+#[derive(Debug, Clone, PartialEq, Default, serde::Deserialize)]
+#[serde(rename_all = "camelCase")]
 pub struct ThorObject {
     /// THOR objectId.
     pub object_id: String,
@@ -14,14 +15,25 @@ pub struct ThorObject {
     pub receptacle: bool,
     /// Can be toggled.
     pub toggleable: bool,
-    /// Objects inside, or None.
+    /// Objects inside, or None (the field is required; its value may be
+    /// null).
+    #[serde(deserialize_with = "required_nullable")]
     pub receptacle_object_ids: Option<Vec<String>>,
-    /// Receptacles holding it, or None.
+    /// Receptacles holding it, or None (required, may be null).
+    #[serde(deserialize_with = "required_nullable")]
     pub parent_receptacles: Option<Vec<String>>,
     /// Toggled on.
     pub is_toggled: bool,
     /// Visible to the agent.
     pub visible: bool,
+}
+
+/// A field that must be present but may be `null` (serde reads a missing
+/// `Option` as `None` unless the field has its own deserializer).
+fn required_nullable<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> Result<Option<Vec<String>>, D::Error> {
+    serde::Deserialize::deserialize(d)
 }
 
 /// The final state of an episode.

@@ -1,8 +1,6 @@
 //! Stored rollouts: JSON Lines, one record per evaluated unit
 //! (`schemas/rollout.schema.json`), and ALFRED's leaderboard JSON.
 
-use std::collections::HashSet;
-
 use serde_json::{json, Map, Value};
 
 use super::goal::{FinalState, ThorObject};
@@ -62,105 +60,44 @@ pub struct Rollout {
     pub goal_conditions: Option<(u32, u32)>,
 }
 
-fn field<'a>(o: &'a Map<String, Value>, k: &str) -> Result<&'a Value, String> {
-    o.get(k).ok_or_else(|| format!("missing field `{k}`"))
+/// A rollout line as it is written (`schemas/rollout.schema.json`); other
+/// fields are ignored.
+#[derive(Debug, serde::Deserialize)]
+#[serde(expecting = "a rollout record (a JSON object)")]
+struct Line {
+    task_id: String,
+    repeat_idx: usize,
+    mode: String,
+    #[serde(default)]
+    subgoal_idx: Option<usize>,
+    actions: Vec<String>,
+    #[serde(default)]
+    success: Option<bool>,
+    #[serde(default)]
+    final_state: Option<WireFinalState>,
+    #[serde(default)]
+    goal_conditions: Option<(u64, u64)>,
+    #[serde(default)]
+    heated: Option<Vec<String>>,
+    #[serde(default)]
+    cooled: Option<Vec<String>>,
+    #[serde(default)]
+    cleaned: Option<Vec<String>>,
 }
 
-fn uint(v: &Value, what: &str) -> Result<usize, String> {
-    v.as_u64()
-        .map(|n| n as usize)
-        .ok_or_else(|| format!("`{what}` must be a non-negative integer"))
+/// `final_state`: THOR's metadata subset.
+#[derive(Debug, serde::Deserialize)]
+#[serde(rename_all = "camelCase")]
+struct WireFinalState {
+    objects: Vec<ThorObject>,
+    inventory_objects: Vec<InventoryObject>,
 }
 
-fn string_list(v: &Value, what: &str) -> Result<Vec<String>, String> {
-    v.as_array()
-        .ok_or_else(|| format!("`{what}` must be a list of strings"))?
-        .iter()
-        .map(|x| {
-            x.as_str()
-                .map(String::from)
-                .ok_or_else(|| format!("`{what}` must be a list of strings"))
-        })
-        .collect()
-}
-
-fn opt_string_list(
-    o: &Map<String, Value>,
-    k: &str,
-    what: &str,
-) -> Result<Option<Vec<String>>, String> {
-    match field(o, k)? {
-        Value::Null => Ok(None),
-        v => string_list(v, what).map(Some),
-    }
-}
-
-fn boolean(o: &Map<String, Value>, k: &str, what: &str) -> Result<bool, String> {
-    field(o, k)?
-        .as_bool()
-        .ok_or_else(|| format!("`{what}.{k}` must be a boolean"))
-}
-
-fn final_state(v: &Value, rec: &Map<String, Value>) -> Result<FinalState, String> {
-    let o = v.as_object().ok_or("`final_state` must be an object")?;
-    let objs = field(o, "objects")?
-        .as_array()
-        .ok_or("`final_state.objects` must be a list")?;
-    let mut objects = Vec::with_capacity(objs.len());
-    for (i, ob) in objs.iter().enumerate() {
-        let what = format!("final_state.objects[{i}]");
-        let ob = ob
-            .as_object()
-            .ok_or_else(|| format!("`{what}` must be an object"))?;
-        objects.push(ThorObject {
-            object_id: field(ob, "objectId")?
-                .as_str()
-                .ok_or_else(|| format!("`{what}.objectId` must be a string"))?
-                .to_string(),
-            pickupable: boolean(ob, "pickupable", &what)?,
-            receptacle: boolean(ob, "receptacle", &what)?,
-            toggleable: boolean(ob, "toggleable", &what)?,
-            receptacle_object_ids: opt_string_list(
-                ob,
-                "receptacleObjectIds",
-                &format!("{what}.receptacleObjectIds"),
-            )?,
-            parent_receptacles: opt_string_list(
-                ob,
-                "parentReceptacles",
-                &format!("{what}.parentReceptacles"),
-            )?,
-            is_toggled: boolean(ob, "isToggled", &what)?,
-            visible: boolean(ob, "visible", &what)?,
-        });
-    }
-    let inv = field(o, "inventoryObjects")?
-        .as_array()
-        .ok_or("`final_state.inventoryObjects` must be a list")?;
-    let inventory = inv
-        .iter()
-        .map(|x| {
-            x.get("objectId")
-                .and_then(Value::as_str)
-                .map(String::from)
-                .ok_or_else(|| {
-                    "`final_state.inventoryObjects[].objectId` must be a string".to_string()
-                })
-        })
-        .collect::<Result<_, _>>()?;
-    let set = |k: &str| -> Result<HashSet<String>, String> {
-        match rec.get(k) {
-            None | Some(Value::Null) => Ok(HashSet::new()),
-            Some(v) => Ok(string_list(v, k)?.into_iter().collect()),
-        }
-    };
-    Ok(FinalState {
-        objects,
-        inventory,
-        heated: set("heated")?,
-        cooled: set("cooled")?,
-        cleaned: set("cleaned")?,
-    })
+/// `final_state.inventoryObjects[]`.
+#[derive(Debug, serde::Deserialize)]
+#[serde(rename_all = "camelCase")]
+struct InventoryObject {
+    object_id: String,
 }
 
 /// Why a rollout line is rejected.
@@ -168,100 +105,118 @@ fn final_state(v: &Value, rec: &Map<String, Value>) -> Result<FinalState, String
 pub enum LineError {
     /// The line is not JSON.
     #[error("not JSON: {0}")]
-    NotJson(#[from] serde_json::Error),
-    /// JSON, but not a rollout record: the field and what is wrong with it.
-    #[error("{0}")]
-    Invalid(String),
+    NotJson(serde_json::Error),
+    /// JSON, but a field is missing or of the wrong type.
+    #[error("{}{message}", if path.is_empty() || path == "." { String::new() } else { format!("at `{path}`: ") })]
+    Field {
+        /// Where (`final_state.objects[0]`; `.` for the record itself).
+        path: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// `mode` is not one of the three.
+    #[error("unknown mode {0:?} (teacher_forced, subgoal, goal)")]
+    UnknownMode(String),
+    /// A subgoal-mode record without `subgoal_idx`.
+    #[error("subgoal mode needs `subgoal_idx`")]
+    NoSubgoalIdx,
+    /// An action name that is not a low-level action.
+    #[error("unknown action {name:?} at actions[{index}]")]
+    UnknownAction {
+        /// Its place in `actions`.
+        index: usize,
+        /// The name.
+        name: String,
+    },
+    /// `goal_conditions` out of order or zero.
+    #[error("`goal_conditions` [{met}, {total}] needs 0 <= met <= total, total > 0")]
+    GoalConditions {
+        /// Met.
+        met: u64,
+        /// Total.
+        total: u64,
+    },
+    /// `goal_conditions` beyond what `per_unit` stores (int32).
+    #[error("`goal_conditions` [{met}, {total}] is beyond the int32 range of per_unit")]
+    GoalConditionsRange {
+        /// Met.
+        met: u64,
+        /// Total.
+        total: u64,
+    },
 }
 
 /// Parses one JSON Lines record.
 pub fn parse_line(line: &str) -> Result<Rollout, LineError> {
-    let v: Value = serde_json::from_str(line)?;
-    record(&v).map_err(LineError::Invalid)
+    let mut de = serde_json::Deserializer::from_str(line);
+    let wire: Line = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        match inner.classify() {
+            serde_json::error::Category::Data => LineError::Field {
+                path,
+                message: strip_position(&inner),
+            },
+            _ => LineError::NotJson(inner),
+        }
+    })?;
+    de.end().map_err(LineError::NotJson)?;
+    record(wire)
 }
 
-/// A rollout record from its JSON.
-fn record(v: &Value) -> Result<Rollout, String> {
-    let o = v
-        .as_object()
-        .ok_or("a rollout record must be a JSON object")?;
-    let task_id = field(o, "task_id")?
-        .as_str()
-        .ok_or("`task_id` must be a string")?
-        .to_string();
-    let repeat_idx = uint(field(o, "repeat_idx")?, "repeat_idx")?;
-    let mode_s = field(o, "mode")?
-        .as_str()
-        .ok_or("`mode` must be a string")?;
-    let mode = Mode::parse(mode_s)
-        .ok_or_else(|| format!("unknown mode {mode_s:?} (teacher_forced, subgoal, goal)"))?;
-    let subgoal_idx = match o.get("subgoal_idx") {
-        None | Some(Value::Null) => None,
-        Some(v) => Some(uint(v, "subgoal_idx")?),
-    };
-    if mode == Mode::Subgoal && subgoal_idx.is_none() {
-        return Err("subgoal mode needs `subgoal_idx`".into());
+/// serde_json's message without its " at line 1 column N" (a rollout line
+/// is one line; the field path says where).
+fn strip_position(e: &serde_json::Error) -> String {
+    let text = e.to_string();
+    match text.rfind(" at line ") {
+        Some(i) => text[..i].to_string(),
+        None => text,
+    }
+}
+
+/// A rollout record from its parsed line.
+fn record(w: Line) -> Result<Rollout, LineError> {
+    let mode = Mode::parse(&w.mode).ok_or(LineError::UnknownMode(w.mode))?;
+    if mode == Mode::Subgoal && w.subgoal_idx.is_none() {
+        return Err(LineError::NoSubgoalIdx);
     }
     let mut actions = Vec::new();
-    for (i, a) in field(o, "actions")?
-        .as_array()
-        .ok_or("`actions` must be a list")?
-        .iter()
-        .enumerate()
-    {
-        let name = a
-            .as_str()
-            .ok_or_else(|| format!("`actions[{i}]` must be a string"))?;
+    for (index, name) in w.actions.into_iter().enumerate() {
         if name == STOP {
             break;
         }
-        actions.push(
-            Action::from_name(name)
-                .ok_or_else(|| format!("unknown action {name:?} at actions[{i}]"))?,
-        );
+        actions.push(Action::from_name(&name).ok_or(LineError::UnknownAction { index, name })?);
     }
-    let success = match o.get("success") {
-        None | Some(Value::Null) => None,
-        Some(v) => Some(v.as_bool().ok_or("`success` must be a boolean")?),
-    };
-    let final_state = match o.get("final_state") {
-        None | Some(Value::Null) => None,
-        Some(v) => Some(final_state(v, o)?),
-    };
-    let goal_conditions = match o.get("goal_conditions") {
-        None | Some(Value::Null) => None,
-        Some(v) => {
-            let pair = v
-                .as_array()
-                .filter(|a| a.len() == 2)
-                .ok_or("`goal_conditions` must be [met, total]")?;
-            let (met, total) = (
-                uint(&pair[0], "goal_conditions")?,
-                uint(&pair[1], "goal_conditions")?,
-            );
+    let goal_conditions = match w.goal_conditions {
+        None => None,
+        Some((met, total)) => {
             if met > total || total == 0 {
-                return Err(format!(
-                    "`goal_conditions` [{met}, {total}] needs 0 <= met <= total, total > 0"
-                ));
+                return Err(LineError::GoalConditions { met, total });
             }
             // per_unit stores them as int32: larger counts are an error,
             // not a wrapped value.
-            let fit = |v: usize| u32::try_from(v).ok().filter(|&x| x <= i32::MAX as u32);
+            let fit = |v: u64| u32::try_from(v).ok().filter(|&x| x <= i32::MAX as u32);
             let (Some(m), Some(t)) = (fit(met), fit(total)) else {
-                return Err(format!(
-                    "`goal_conditions` [{met}, {total}] is beyond the int32 range of per_unit"
-                ));
+                return Err(LineError::GoalConditionsRange { met, total });
             };
             Some((m, t))
         }
     };
+    let set = |v: Option<Vec<String>>| v.unwrap_or_default().into_iter().collect();
+    let final_state = w.final_state.map(|f| FinalState {
+        objects: f.objects,
+        inventory: f.inventory_objects.into_iter().map(|o| o.object_id).collect(),
+        heated: set(w.heated),
+        cooled: set(w.cooled),
+        cleaned: set(w.cleaned),
+    });
     Ok(Rollout {
-        task_id,
-        repeat_idx,
+        task_id: w.task_id,
+        repeat_idx: w.repeat_idx,
         mode,
-        subgoal_idx,
+        subgoal_idx: w.subgoal_idx,
         actions,
-        success,
+        success: w.success,
         final_state,
         goal_conditions,
     })

@@ -237,6 +237,50 @@ pub fn walkable(
     cells
 }
 
+/// Extra walkable cells per floor plan (a `--grid FILE`).
+pub type ExtraCells = std::collections::HashMap<String, Vec<(i32, i32)>>;
+
+/// Why a `--grid` file cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum GridError {
+    /// It cannot be read (or is larger than the cap).
+    #[error("{}: {source}", path.display())]
+    Read {
+        /// The file.
+        path: std::path::PathBuf,
+        /// Why.
+        source: crate::alfred::source::ReadError,
+    },
+    /// It is not the expected JSON.
+    #[error("{}: expected {{\"FloorPlanN\": [[gx, gz], ...]}}: {source}", path.display())]
+    Json {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What is wrong.
+        source: serde_json::Error,
+    },
+}
+
+/// Reads a `--grid` file (JSON `{"FloorPlan8": [[gx, gz], ...], ...}`) of
+/// at most `cap` bytes.
+pub fn read_grid(path: &std::path::Path, cap: u64) -> Result<ExtraCells, GridError> {
+    let parsed = crate::alfred::source::with_file_bytes(path, cap, |b| {
+        serde_json::from_slice::<std::collections::HashMap<String, Vec<[i32; 2]>>>(b)
+    })
+    .map_err(|source| GridError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?
+    .map_err(|source| GridError::Json {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    Ok(parsed
+        .into_iter()
+        .map(|(k, cells)| (k, cells.into_iter().map(|[x, z]| (x, z)).collect()))
+        .collect())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -15,7 +15,7 @@ use crate::alfred::task::TaskFilter;
 use crate::alfred::traj::{Parsed, Rejection};
 use crate::io::manifest;
 use crate::io::parquet::OutputFile;
-use crate::pipeline::labels::StageError;
+use crate::pipeline::StageError;
 use crate::pipeline::report::RunReport;
 use crate::pipeline::shard;
 use crate::pipeline::stage::{Stage, StageCtx};
@@ -85,6 +85,9 @@ pub struct Source {
     pub task: TaskFilter,
     /// Splits to read; `None` reads every split folder present.
     pub splits: Option<Vec<String>>,
+    /// Largest episode file read, in MB (`--max-file-mb`): a larger one is
+    /// rejected as `too_large`, so it decides what the outputs hold.
+    pub max_file_mb: u64,
 }
 
 impl Source {
@@ -95,7 +98,13 @@ impl Source {
             &self.data,
             self.splits.as_deref(),
             Keep::Task(&self.task),
+            self.cap(),
         )
+    }
+
+    /// The per-file cap in bytes.
+    pub fn cap(&self) -> u64 {
+        crate::alfred::source::cap_bytes(self.max_file_mb)
     }
 }
 
@@ -128,6 +137,8 @@ pub struct Episodes<'a> {
     pub splits: Option<&'a [String]>,
     /// Which valid episodes the stage keeps.
     pub keep: Keep<'a>,
+    /// The per-file cap in bytes.
+    pub cap: u64,
     /// Print each rejection on stderr as it is recorded (a stage that goes
     /// over the same episodes again says them once).
     pub print: bool,
@@ -140,12 +151,14 @@ impl<'a> Episodes<'a> {
         data: &'a Path,
         splits: Option<&'a [String]>,
         keep: Keep<'a>,
+        cap: u64,
     ) -> Self {
         Episodes {
             name,
             data,
             splits,
             keep,
+            cap,
             print: true,
         }
     }
@@ -168,7 +181,7 @@ impl<'a> Episodes<'a> {
         mut sink: impl FnMut(Claimed<'_, W>, &mut RunReport) -> Result<(), StageError>,
     ) -> Result<&'e [EpisodeRef], StageError> {
         let keep = self.keep;
-        let (range, mut first) = shard::select(all, ctx.shard, ctx.jobs, &move |p| keep.keeps(p));
+        let (range, mut first) = shard::select(all, ctx.shard, ctx.jobs, self.cap, &move |p| keep.keeps(p));
         let refs = &all[range];
         let pb = crate::pipeline::progress::bar(refs.len() as u64, self.name, ctx.progress);
         let mut index = 0usize;
@@ -213,8 +226,8 @@ pub fn manifest_entry(
     report: &RunReport,
     outputs: &[OutputFile],
     extra: Value,
-) -> Value {
-    let mut arguments = stage.config();
+) -> Result<Value, StageError> {
+    let mut arguments = stage.config()?;
     if let Value::Object(a) = &mut arguments {
         a.insert("jobs".into(), json!(ctx.jobs));
         a.insert("shard".into(), json!(ctx.shard.map(|s| s.to_string())));
@@ -229,7 +242,7 @@ pub fn manifest_entry(
     if let (Value::Object(e), Value::Object(x)) = (&mut entry, extra) {
         e.extend(x);
     }
-    entry
+    Ok(entry)
 }
 
 /// Writes a stage's entry to `OUT/manifest.json` and refreshes the dataset
@@ -237,7 +250,7 @@ pub fn manifest_entry(
 pub fn publish(stage: &dyn Stage, ctx: &StageCtx, entry: &Value) -> Result<(), StageError> {
     if ctx.shard.is_none() {
         manifest::update_stage(stage.out(), stage.command(), entry.clone())?;
-        crate::pipeline::card::refresh(stage.out());
+        crate::export::card::refresh(stage.out());
     }
     Ok(())
 }

@@ -76,7 +76,7 @@ impl<'a> Fingerprints<'a> {
             "tool": tool_id(),
             "stage": spec.name,
             "run": spec.stage.command(),
-            "config": spec.stage.config(),
+            "config": spec.stage.config()?,
             "out": spec.stage.out(),
             "shard": shard,
             "inputs": inputs,
@@ -125,6 +125,7 @@ pub fn shard_records(
         .iter()
         .map(|(_, p)| p.display().to_string())
         .collect();
+    let config = without_inputs(&spec.stage.config()?, &now);
     for i in 0..n {
         let sh = Shard { index: i, count: n };
         let path = record_path(&pipeline.out, &spec.name, Some(&sh.suffix()));
@@ -134,7 +135,7 @@ pub fn shard_records(
         };
         let same_flags = rec.inputs_json.get("config").is_some_and(|c| {
             without_inputs(c, &recorded_input_paths(&rec))
-                == without_inputs(&spec.stage.config(), &now)
+                == config
         }) && rec.inputs_json.get("out") == Some(&json!(spec.stage.out()));
         if !same_flags {
             problems.push(format!("shard {sh}: made with other flags"));

@@ -1,22 +1,20 @@
-//! Stage runners: each turns a validated config into outputs under `OUT`
-//! and a run report.
+//! The runner: what a stage is ([`stage`]: the typed config trait and the
+//! run context), the one episode driver every episode stage runs on
+//! ([`driver`]), pipeline files ([`plan`]) and their runs ([`runner`]:
+//! records, skipping, merging), fingerprints, the one-writer lock, shard
+//! ranges, run reports and progress bars. It never names a stage: the
+//! binary hands it the registry (`plan::Commands`).
 
-pub mod calibrate;
-pub mod card;
 pub mod driver;
-pub mod eval;
-pub mod fidelity;
+pub mod error;
 pub mod fingerprint;
-pub mod labels;
 pub mod lock;
-pub mod mcap;
-pub mod panoramas;
 pub mod plan;
 pub mod progress;
 pub mod report;
-pub mod rollouts;
 pub mod runner;
 pub mod shard;
-pub mod show;
 pub mod stage;
 pub mod state;
+
+pub use error::StageError;

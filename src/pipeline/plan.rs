@@ -390,16 +390,39 @@ mod tests {
                     .position(|a| a == f)
                     .map(|i| PathBuf::from(&argv[i + 1]))
             };
-            Ok(Box::new(crate::pipeline::labels::LabelsConfig {
-                source: crate::pipeline::driver::Source {
-                    data: get("--data").unwrap_or_default(),
-                    task: crate::alfred::task::TaskFilter::All,
-                    splits: None,
-                },
+            Ok(Box::new(FakeLabels {
+                data: get("--data").unwrap_or_default(),
                 out: get("--out").unwrap_or_default(),
-                episodes_per_shard: 1000,
                 panoramas: get("--panoramas"),
             }))
+        }
+    }
+
+    /// A stand-in stage (the runner never names a real one).
+    #[derive(serde::Serialize)]
+    struct FakeLabels {
+        data: PathBuf,
+        out: PathBuf,
+        panoramas: Option<PathBuf>,
+    }
+
+    impl crate::pipeline::stage::StageConfig for FakeLabels {
+        const COMMAND: &'static str = "labels";
+        const SHARDABLE: bool = true;
+        const OUTPUTS: &'static [(&'static str, &'static str)] = &[("steps", "")];
+        fn inputs(&self) -> Vec<(&'static str, &Path)> {
+            let mut v = vec![("--data", self.data.as_path())];
+            v.extend(self.panoramas.as_deref().map(|p| ("--panoramas", p)));
+            v
+        }
+        fn out(&self) -> &Path {
+            &self.out
+        }
+        fn run(
+            &self,
+            _: &crate::pipeline::stage::StageCtx,
+        ) -> anyhow::Result<crate::pipeline::stage::Outcome> {
+            unreachable!("plan tests never run a stage")
         }
     }
 

@@ -140,7 +140,7 @@ fn merge(
             let entries: Vec<Value> = recs.iter().map(|r| r.entry.clone()).collect();
             let entry = merge_entries(&entries, n);
             manifest::update_stage(&out, spec.stage.command(), entry.clone())?;
-            crate::pipeline::card::refresh(&out);
+            crate::export::card::refresh(&out);
             let files: Vec<WrittenFile> = recs.iter().flat_map(|r| r.outputs.clone()).collect();
             Ok((
                 Outcome {

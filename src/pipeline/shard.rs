@@ -56,6 +56,7 @@ pub fn select(
     all: &[EpisodeRef],
     shard: Option<Shard>,
     jobs: usize,
+    cap: u64,
     keeps: &(dyn Fn(&Parsed) -> bool + Sync),
 ) -> (std::ops::Range<usize>, FirstWins) {
     let Some(shard) = shard else {
@@ -66,7 +67,7 @@ pub fn select(
         all,
         jobs,
         |r| {
-            read_episode(r)
+            read_episode(r, cap)
                 .ok()
                 .map(|p| (p.task_id().to_string(), keeps(&p)))
         },

@@ -142,8 +142,9 @@ pub trait Stage {
     /// How shards are joined.
     fn merge_by(&self) -> MergeBy;
     /// The configuration as JSON (everything that decides the output bytes
-    /// but `out` and the contents of the inputs).
-    fn config(&self) -> Value;
+    /// but `out` and the contents of the inputs). An error, never a
+    /// silent `null`: the fingerprint and the manifest are made of it.
+    fn config(&self) -> Result<Value, serde_json::Error>;
     /// What the stage reads, with the flag naming each.
     fn inputs(&self) -> Vec<(&'static str, &Path)>;
     /// The `--out` given.
@@ -171,8 +172,8 @@ impl<T: StageConfig> Stage for T {
     fn merge_by(&self) -> MergeBy {
         T::MERGE_BY
     }
-    fn config(&self) -> Value {
-        serde_json::to_value(self).unwrap_or_default()
+    fn config(&self) -> Result<Value, serde_json::Error> {
+        serde_json::to_value(self)
     }
     fn inputs(&self) -> Vec<(&'static str, &Path)> {
         StageConfig::inputs(self)

@@ -53,6 +53,24 @@ impl Frame {
     }
 }
 
+/// The renderer backends a stage config can name (plain data: the live
+/// renderer is built by [`RendererKind::build`] inside the stage's run).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RendererKind {
+    /// The embedded proxy rasteriser ([`proxy::ProxyRenderer`]).
+    Proxy,
+}
+
+impl RendererKind {
+    /// The renderer.
+    pub fn build(self) -> Box<dyn Renderer> {
+        match self {
+            RendererKind::Proxy => Box::new(proxy::ProxyRenderer),
+        }
+    }
+}
+
 /// Something that turns a scene and a camera into a frame.
 pub trait Renderer: Sync {
     /// The backend's name (recorded in the manifest).

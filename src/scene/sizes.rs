@@ -53,7 +53,43 @@ pub enum SizeTableError {
     },
 }
 
+/// Why a size table file cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum SizeFileError {
+    /// The file cannot be read.
+    #[error("{}: cannot read the size table: {source}", path.display())]
+    Read {
+        /// The file.
+        path: std::path::PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// It is not a valid size table.
+    #[error("{}: {source}", path.display())]
+    Table {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What is wrong.
+        source: SizeTableError,
+    },
+}
+
 impl SizeTable {
+    /// The table in `file` (checked), or the committed one for `None`.
+    pub fn load(file: Option<&std::path::Path>) -> Result<SizeTable, SizeFileError> {
+        let Some(path) = file else {
+            return Ok(SizeTable::embedded());
+        };
+        let text = std::fs::read_to_string(path).map_err(|source| SizeFileError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        SizeTable::from_json(&text).map_err(|source| SizeFileError::Table {
+            path: path.to_path_buf(),
+            source,
+        })
+    }
+
     /// The committed table.
     pub fn embedded() -> SizeTable {
         serde_json::from_str(DEFAULT_TABLE).expect("src/scene/sizes.json is a valid size table")

@@ -10,7 +10,7 @@ use crate::alfred::traj::{Episode, Parsed};
 use crate::eval::rollout::{to_line, Mode, Rollout};
 use crate::io::write_atomic_in;
 use crate::pipeline::driver::{Episodes, Keep, Read};
-use crate::pipeline::labels::StageError;
+use crate::pipeline::StageError;
 use crate::pipeline::report::RunReport;
 use crate::pipeline::stage::{by_name, MergeBy, Outcome, Stage, StageConfig, StageCtx};
 use crate::replay::subgoal_spans;
@@ -71,6 +71,8 @@ pub struct RolloutsConfig {
     pub data: PathBuf,
     /// Splits to read (`None`: all present).
     pub splits: Option<Vec<String>>,
+    /// Largest episode file read, in MB.
+    pub max_file_mb: u64,
     /// Policy.
     #[serde(serialize_with = "by_name")]
     pub policy: Policy,
@@ -154,7 +156,14 @@ pub fn episode_rollouts(ep: &Episode, policy: Policy, mode: Mode) -> Vec<Rollout
 
 /// Runs the stage; returns the report and the number of records.
 pub fn run(cfg: &RolloutsConfig, ctx: &StageCtx) -> Result<(RunReport, usize), StageError> {
-    let episodes = Episodes::new("rollouts", &cfg.data, cfg.splits.as_deref(), Keep::WithPlan);
+    let cap = crate::alfred::source::cap_bytes(cfg.max_file_mb);
+    let episodes = Episodes::new(
+        "rollouts",
+        &cfg.data,
+        cfg.splits.as_deref(),
+        Keep::WithPlan,
+        cap,
+    );
     let mut text = String::new();
     let mut n = 0;
     let mut report = RunReport::default();
@@ -162,7 +171,7 @@ pub fn run(cfg: &RolloutsConfig, ctx: &StageCtx) -> Result<(RunReport, usize), S
         &episodes.list()?,
         ctx,
         &mut report,
-        |r| match read_episode(r) {
+        |r| match read_episode(r, cap) {
             Err(e) => Read::invalid(e, None),
             Ok(p) => Read::done(p.task_id().to_string(), Some(p)),
         },

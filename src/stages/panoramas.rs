@@ -16,24 +16,21 @@ use serde_json::json;
 
 use crate::alfred::source::{read_episode_full, EpisodeRef};
 use crate::alfred::traj::{Episode, Parsed, Reason, Rejection};
-use crate::detect::{Detection, Detector};
-use crate::geometry::view_camera;
+use crate::detect::{Detection, Detector, DetectorKind};
+use crate::geometry::{view_camera, VIEWS};
 use crate::io::parquet::{OutputFile, ShardedWriter};
 use crate::io::{outdir::Staging, IoError};
 use crate::pipeline::driver::{manifest_entry, publish, Read, Source};
-use crate::pipeline::labels::StageError;
+use crate::pipeline::StageError;
 use crate::pipeline::report::RunReport;
 use crate::pipeline::shard;
 use crate::pipeline::stage::{by_name, Outcome, StageConfig, StageCtx};
-use crate::render::Renderer;
+use crate::render::{Renderer, RendererKind};
 use crate::replay::replay;
-use crate::scene::sizes::SizeTable;
+use crate::scene::sizes::{SizeFileError, SizeTable};
 use crate::scene::state::EpisodeScene;
 use crate::scene::{assemble, FloorPlans};
 use crate::schema;
-
-/// Views per panorama.
-pub const VIEWS: u8 = 8;
 
 /// Which steps get a panorama.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -68,15 +65,13 @@ pub struct PanoramasConfig {
     #[serde(serialize_with = "by_name")]
     pub steps: Steps,
     /// The renderer.
-    #[serde(serialize_with = "renderer_name")]
-    pub renderer: Box<dyn Renderer>,
+    pub renderer: RendererKind,
     /// The detector.
-    #[serde(serialize_with = "detector_name")]
-    pub detector: Box<dyn Detector>,
-    /// The proxy's size table (its source line).
-    #[serde(rename = "size_table", serialize_with = "size_source")]
-    pub sizes: SizeTable,
-    /// The file the size table was read from (`None`: the committed one).
+    pub detector: DetectorKind,
+    /// The size table's own source line (what the record says it is; a
+    /// `--sizes` file is fingerprinted by its digest too).
+    pub size_table: String,
+    /// The file the size table is read from (`None`: the committed one).
     #[serde(rename = "sizes")]
     pub sizes_file: Option<PathBuf>,
     /// Episodes per shard.
@@ -86,18 +81,26 @@ pub struct PanoramasConfig {
     pub frames_mcap: bool,
 }
 
-#[allow(clippy::borrowed_box)]
-fn renderer_name<S: serde::Serializer>(r: &Box<dyn Renderer>, s: S) -> Result<S::Ok, S::Error> {
-    s.serialize_str(r.name())
+/// What a run of the stage builds from its config: the live renderer,
+/// detector and size table.
+pub struct Tools {
+    /// The renderer.
+    pub renderer: Box<dyn Renderer>,
+    /// The detector.
+    pub detector: Box<dyn Detector>,
+    /// The size table.
+    pub sizes: SizeTable,
 }
 
-#[allow(clippy::borrowed_box)]
-fn detector_name<S: serde::Serializer>(d: &Box<dyn Detector>, s: S) -> Result<S::Ok, S::Error> {
-    s.serialize_str(d.name())
-}
-
-fn size_source<S: serde::Serializer>(t: &SizeTable, s: S) -> Result<S::Ok, S::Error> {
-    s.serialize_str(&t.source)
+impl Tools {
+    /// Builds what `cfg` names.
+    pub fn of(cfg: &PanoramasConfig) -> Result<Tools, SizeFileError> {
+        Ok(Tools {
+            renderer: cfg.renderer.build(),
+            detector: cfg.detector.build(),
+            sizes: SizeTable::load(cfg.sizes_file.as_deref())?,
+        })
+    }
 }
 
 fn frames_name<S: serde::Serializer>(mcap: &bool, s: S) -> Result<S::Ok, S::Error> {
@@ -153,8 +156,9 @@ pub struct ViewRow {
 pub fn episode_views(
     ep: &Episode,
     cfg: &PanoramasConfig,
+    tools: &Tools,
     initial: crate::scene::Scene,
-    mut mcap: Option<&mut crate::pipeline::mcap::EpisodeMcap>,
+    mut mcap: Option<&mut crate::export::mcap::EpisodeMcap>,
 ) -> Result<Vec<ViewRow>, IoError> {
     let (poses, last) = replay(ep);
     let goals = crate::replay::goal_poses(ep, &poses, last);
@@ -162,7 +166,7 @@ pub fn episode_views(
     let mut rows = Vec::new();
     let mut frame = crate::render::Frame::empty(rgb);
     // The scene follows the expert: it changes only at interaction steps.
-    let mut walk = EpisodeScene::new(ep, initial, &poses, &cfg.sizes);
+    let mut walk = EpisodeScene::new(ep, initial, &poses, &tools.sizes);
     for (t, (a, pose)) in ep.low.iter().zip(&poses).enumerate() {
         let nav = ep.subgoals[a.high_idx].is_nav();
         if cfg.steps == Steps::Nav && !nav {
@@ -172,8 +176,8 @@ pub fn episode_views(
         let mut views = Vec::new();
         for view in 0..VIEWS {
             let cam = view_camera(pose, ep.init_y, view);
-            cfg.renderer.render_into(scene, &cam, rgb, &mut frame);
-            let detections = cfg.detector.detect(scene, &frame);
+            tools.renderer.render_into(scene, &cam, rgb, &mut frame);
+            let detections = tools.detector.detect(scene, &frame);
             if let (true, Some(buf)) = (rgb, &frame.rgb) {
                 let img = image::RgbImage::from_raw(300, 300, buf.clone()).expect("300 x 300 RGB");
                 views.push((crate::io::draw::png_bytes(&img), detections.clone()));
@@ -191,7 +195,7 @@ pub fn episode_views(
                 let g = crate::replay::goal_angle(pose, &goals[a.high_idx]);
                 (g.rel_deg, g.dist)
             });
-            m.write_step(&crate::pipeline::mcap::StepFrames {
+            m.write_step(&crate::export::mcap::StepFrames {
                 t,
                 high_idx: a.high_idx,
                 horizon: pose.horizon as f64,
@@ -289,9 +293,9 @@ pub fn frames_names(all: &[EpisodeRef]) -> HashMap<&std::path::Path, String> {
 
 /// What an episode's MCAP says about it (its metadata record and the
 /// instructions of its first annotation).
-fn mcap_info(r: &EpisodeRef, ep: &Episode) -> crate::pipeline::mcap::EpisodeInfo {
+fn mcap_info(r: &EpisodeRef, ep: &Episode) -> crate::export::mcap::EpisodeInfo {
     let first = ep.annotations.first();
-    crate::pipeline::mcap::EpisodeInfo {
+    crate::export::mcap::EpisodeInfo {
         task_id: ep.task_id.clone(),
         split: r.split.clone(),
         floor_plan: ep.floor_plan.clone(),
@@ -313,10 +317,11 @@ fn work(
     r: &EpisodeRef,
     rel: &str,
     cfg: &PanoramasConfig,
+    tools: &Tools,
     plans: &FloorPlans,
     staging_root: Option<&Path>,
 ) -> Read<Work> {
-    let ep = match read_episode_full(r) {
+    let ep = match read_episode_full(r, cfg.source.cap()) {
         Err(e) => return Read::invalid(e, Ok(None)),
         Ok(Parsed::NoPlan { task_id, .. }) => {
             return Read::rejected(task_id, Rejection::expected(Reason::NoPlan), Ok(None))
@@ -333,13 +338,13 @@ fn work(
         Ok(v) => v,
         Err(e) => return rejected(Reason::BadLayout, e.to_string()),
     };
-    let scene = match assemble(&ep, receptacles, layout, &cfg.sizes) {
+    let scene = match assemble(&ep, receptacles, layout, &tools.sizes) {
         Ok(s) => s,
         Err(e) => return rejected(Reason::BadField, e.to_string()),
     };
     Read::done(
         ep.task_id.clone(),
-        render_episode(r, rel, &ep, cfg, scene, staging_root),
+        render_episode(r, rel, &ep, cfg, tools, scene, staging_root),
     )
 }
 
@@ -349,17 +354,18 @@ fn render_episode(
     rel: &str,
     ep: &Episode,
     cfg: &PanoramasConfig,
+    tools: &Tools,
     scene: crate::scene::Scene,
     staging_root: Option<&Path>,
 ) -> Work {
     let mut mcap = match staging_root {
-        Some(root) => Some(crate::pipeline::mcap::EpisodeMcap::create(
+        Some(root) => Some(crate::export::mcap::EpisodeMcap::create(
             &root.join(rel),
             mcap_info(r, ep),
         )?),
         None => None,
     };
-    let rows = episode_views(ep, cfg, scene, mcap.as_mut())?;
+    let rows = episode_views(ep, cfg, tools, scene, mcap.as_mut())?;
     let mut frames = None;
     if let (Some(m), Some(root)) = (mcap, staging_root) {
         m.finish()?;
@@ -426,6 +432,7 @@ pub fn run(cfg: &PanoramasConfig, ctx: &StageCtx) -> Result<PanoramasSummary, St
     )?
     .with_shard(ctx.shard.map(|s| s.suffix()));
     let plans = FloorPlans::new(&cfg.layouts);
+    let tools = Tools::of(cfg)?;
     // The MCAPs go to <staging>/frames/<split>/<trial>.mcap.
     let staging_root = staging.table_dir("frames");
     let staging_root = staging_root.parent().unwrap_or(&cfg.out);
@@ -437,7 +444,7 @@ pub fn run(cfg: &PanoramasConfig, ctx: &StageCtx) -> Result<PanoramasSummary, St
         &all,
         ctx,
         &mut report,
-        |r| work(r, &names[r.path.as_path()], cfg, &plans, frames_root),
+        |r| work(r, &names[r.path.as_path()], cfg, &tools, &plans, frames_root),
         |c, report| {
             if let Some((batch, n, f)) = c.work.transpose()?.flatten() {
                 writer.write_episode(&batch)?;
@@ -480,7 +487,7 @@ pub fn run(cfg: &PanoramasConfig, ctx: &StageCtx) -> Result<PanoramasSummary, St
         "views": views,
         "views_per_second": views as f64 / seconds.max(1e-9),
     });
-    let entry = manifest_entry(cfg, ctx, start, &report, &outputs, extra);
+    let entry = manifest_entry(cfg, ctx, start, &report, &outputs, extra)?;
     publish(cfg, ctx, &entry)?;
     Ok(PanoramasSummary {
         report,

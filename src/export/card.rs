@@ -152,7 +152,8 @@ fn table_info(dir: &Path, with_moments: bool) -> Result<Option<TableInfo>, IoErr
 }
 
 /// The manifest entry of `stage` without what differs between runs (paths,
-/// times, thread counts): how the tables were made.
+/// times, thread counts) and the input read limit (what it rejected is in
+/// the manifest): how the tables were made.
 fn how_made(m: &Value, stage: &str) -> Option<Value> {
     let args = m["stages"][stage]["arguments"].as_object()?;
     let keep: serde_json::Map<String, Value> = args
@@ -160,7 +161,7 @@ fn how_made(m: &Value, stage: &str) -> Option<Value> {
         .filter(|(k, _)| {
             !matches!(
                 k.as_str(),
-                "data" | "layouts" | "panoramas" | "sizes" | "jobs" | "shard"
+                "data" | "layouts" | "panoramas" | "sizes" | "jobs" | "shard" | "max_file_mb"
             )
         })
         .map(|(k, v)| (k.clone(), v.clone()))

@@ -10,7 +10,7 @@ use arrow::array::RecordBatch;
 use serde_json::json;
 
 use crate::alfred::layout::Layout;
-use crate::alfred::source::{list_episodes, ordered_map, read_episode};
+use crate::alfred::source::{cap_bytes, list_episodes, ordered_map, read_episode};
 use crate::alfred::traj::{Episode, Parsed};
 use crate::eval::report::{metrics_json, metrics_markdown, SetAcc};
 use crate::eval::rollout::{parse_leaderboard, parse_line, Mode, Rollout};
@@ -19,7 +19,7 @@ use crate::io::parquet::OutputFile;
 use crate::io::{manifest, outdir::Staging, IoError};
 use crate::nav::{replay_nav_unit, walkable, DistanceField};
 use crate::pipeline::driver::manifest_entry;
-use crate::pipeline::labels::StageError;
+use crate::pipeline::StageError;
 use crate::pipeline::report::{RejectedInput, RunReport};
 use crate::pipeline::stage::{Outcome, StageConfig, StageCtx};
 use crate::replay::{replay, subgoal_spans};
@@ -36,12 +36,11 @@ pub struct EvalConfig {
     /// Rollout files with the name of each set.
     #[serde(serialize_with = "named_files")]
     pub rollouts: Vec<(String, PathBuf)>,
-    /// Extra walkable cells per floor plan (`--grid FILE`).
-    #[serde(skip)]
-    pub grid: HashMap<String, Vec<(i32, i32)>>,
-    /// The file `grid` was read from.
-    #[serde(rename = "grid")]
-    pub grid_file: Option<PathBuf>,
+    /// Extra walkable cells per floor plan: JSON
+    /// `{"FloorPlan8": [[gx, gz], ...]}` (`--grid FILE`).
+    pub grid: Option<PathBuf>,
+    /// Largest input file read (an episode, a rollout line), in MB.
+    pub max_file_mb: u64,
     /// Output root.
     #[serde(skip)]
     pub out: PathBuf,
@@ -71,7 +70,7 @@ impl StageConfig for EvalConfig {
                 .iter()
                 .map(|(_, p)| ("--rollouts", p.as_path())),
         );
-        v.extend(self.grid_file.as_deref().map(|p| ("--grid", p)));
+        v.extend(self.grid.as_deref().map(|p| ("--grid", p)));
         v
     }
     fn out(&self) -> &Path {
@@ -98,6 +97,7 @@ pub struct EpisodeIndex {
 /// Reads every episode of `data` (all splits): the first of a task_id wins.
 pub fn index_episodes(
     data: &Path,
+    cap: u64,
     jobs: usize,
     progress: bool,
 ) -> Result<EpisodeIndex, StageError> {
@@ -108,7 +108,7 @@ pub fn index_episodes(
     ordered_map(
         &refs,
         jobs,
-        |r| match read_episode(r) {
+        |r| match read_episode(r, cap) {
             Ok(Parsed::Episode(ep)) => {
                 let (poses, last) = replay(&ep);
                 let cells: HashSet<(i32, i32)> =
@@ -237,7 +237,12 @@ fn finish_line(line: &mut Vec<u8>, len: u64, cap: u64) -> Line {
 /// Runs the stage.
 pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> {
     let start = Instant::now();
-    let index = index_episodes(&cfg.data, ctx.jobs, ctx.progress)?;
+    let cap = cap_bytes(cfg.max_file_mb);
+    let extra_cells = match &cfg.grid {
+        Some(p) => crate::nav::read_grid(p, cap)?,
+        None => Default::default(),
+    };
+    let index = index_episodes(&cfg.data, cap, ctx.jobs, ctx.progress)?;
     let mut report = RunReport::default();
     let mut rows: Vec<UnitScore> = Vec::new();
     let mut records: Vec<Rollout> = Vec::new();
@@ -257,7 +262,6 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
     for (name, file) in &cfg.rollouts {
         let set_idx = sets.len();
         sets.push((name.clone(), SetAcc::default()));
-        let cap = crate::alfred::source::max_file_bytes();
         let size = std::fs::metadata(file)
             .map_err(|e| IoError::file(file, e))?
             .len();
@@ -413,7 +417,7 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
                 .or_insert_with(|| match Layout::load(&cfg.layouts, &fp) {
                     Ok(l) => {
                         let extra = index.expert_cells.get(&fp).into_iter().flatten().copied();
-                        let grid = cfg.grid.get(&fp).into_iter().flatten().copied();
+                        let grid = extra_cells.get(&fp).into_iter().flatten().copied();
                         let w = walkable(&l, extra.chain(grid));
                         Some((l, w))
                     }
@@ -508,7 +512,7 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
         &report,
         &outputs,
         json!({"scoring_seconds": scoring_seconds}),
-    );
+    )?;
     manifest::update_stage(&cfg.out, "eval", entry)?;
     Ok(EvalSummary {
         report,

@@ -9,12 +9,11 @@ use crate::alfred::source::{list_episodes, read_episode_full};
 use crate::alfred::traj::{Episode, Parsed};
 use crate::detect::oracle::OracleDetector;
 use crate::detect::Detector;
-use crate::geometry::view_camera;
+use crate::geometry::{view_camera, VIEWS};
 use crate::geometry::{focal_px, wrap_deg};
 use crate::io::draw::{outline, png_bytes, rect, text, text_width};
 use crate::io::write_atomic_in;
-use crate::pipeline::labels::StageError;
-use crate::pipeline::panoramas::VIEWS;
+use crate::pipeline::StageError;
 use crate::pipeline::stage::{Outcome, StageConfig, StageCtx};
 use crate::render::proxy::{class_color, ProxyRenderer};
 use crate::render::{Renderer, SIZE};
@@ -34,16 +33,13 @@ pub struct ShowConfig {
     pub task_id: String,
     /// The step.
     pub t: usize,
+    /// Largest episode file read, in MB.
+    pub max_file_mb: u64,
     /// Output PNG.
     #[serde(skip)]
     pub out: PathBuf,
-    /// Size table (its source line).
-    #[serde(rename = "size_table", serialize_with = "size_source")]
-    pub sizes: SizeTable,
-}
-
-fn size_source<S: serde::Serializer>(t: &SizeTable, s: S) -> Result<S::Ok, S::Error> {
-    s.serialize_str(&t.source)
+    /// The size table's source line (the committed table's).
+    pub size_table: String,
 }
 
 impl StageConfig for ShowConfig {
@@ -80,9 +76,30 @@ pub enum ShowError {
     /// Listing or writing failed.
     #[error(transparent)]
     Stage(#[from] StageError),
-    /// The episode or step cannot be shown.
-    #[error("{0}")]
-    Input(String),
+    /// No episode of the data has that task_id.
+    #[error("no episode with a plan and task_id {task_id} under {}", data.display())]
+    NoEpisode {
+        /// The task_id asked for.
+        task_id: String,
+        /// The data root searched.
+        data: PathBuf,
+    },
+    /// The step is beyond the episode.
+    #[error("t = {t} but episode {task_id} has {steps} steps")]
+    NoStep {
+        /// The step asked for.
+        t: usize,
+        /// The episode.
+        task_id: String,
+        /// Its steps.
+        steps: usize,
+    },
+    /// The episode's floor plan cannot be loaded.
+    #[error(transparent)]
+    Layout(#[from] crate::alfred::layout::LayoutError),
+    /// The episode has no proxy scene.
+    #[error(transparent)]
+    Scene(#[from] crate::scene::SceneError),
 }
 
 fn find(cfg: &ShowConfig) -> Result<Episode, ShowError> {
@@ -90,17 +107,18 @@ fn find(cfg: &ShowConfig) -> Result<Episode, ShowError> {
     // The trial folder is named after the task id; fall back to reading all.
     let by_name = refs.iter().filter(|r| r.trial == cfg.task_id);
     for r in by_name.chain(refs.iter().filter(|r| r.trial != cfg.task_id)) {
-        if let Ok(Parsed::Episode(ep)) = read_episode_full(r) {
+        if let Ok(Parsed::Episode(ep)) =
+            read_episode_full(r, crate::alfred::source::cap_bytes(cfg.max_file_mb))
+        {
             if ep.task_id == cfg.task_id {
                 return Ok(*ep);
             }
         }
     }
-    Err(ShowError::Input(format!(
-        "no episode with a plan and task_id {} under {}",
-        cfg.task_id,
-        cfg.data.display()
-    )))
+    Err(ShowError::NoEpisode {
+        task_id: cfg.task_id.clone(),
+        data: cfg.data.clone(),
+    })
 }
 
 /// Draws the picture and returns PNG bytes.
@@ -111,20 +129,19 @@ pub fn picture(
     sizes: &SizeTable,
 ) -> Result<Vec<u8>, ShowError> {
     if t >= ep.low.len() {
-        return Err(ShowError::Input(format!(
-            "t = {t} but episode {} has {} steps",
-            ep.task_id,
-            ep.low.len()
-        )));
+        return Err(ShowError::NoStep {
+            t,
+            task_id: ep.task_id.clone(),
+            steps: ep.low.len(),
+        });
     }
     let plans = FloorPlans::new(layouts);
     let fp = plans.get(&ep.floor_plan);
-    let (layout, receptacles) = fp
-        .as_ref()
-        .as_ref()
-        .map_err(|e| ShowError::Input(e.to_string()))?;
-    let initial =
-        assemble(ep, receptacles, layout, sizes).map_err(|e| ShowError::Input(e.to_string()))?;
+    let (layout, receptacles) = match fp.as_ref() {
+        Ok(v) => v,
+        Err(e) => return Err(e.clone().into()),
+    };
+    let initial = assemble(ep, receptacles, layout, sizes)?;
     let (poses, last) = replay(ep);
     let pose = poses[t];
     // The scene as the expert left it before step t.
@@ -231,7 +248,7 @@ pub fn picture(
 /// Runs `show`.
 pub fn run(cfg: &ShowConfig, ctx: &StageCtx) -> Result<(), ShowError> {
     let ep = find(cfg)?;
-    let png = picture(&ep, cfg.t, &cfg.layouts, &cfg.sizes)?;
+    let png = picture(&ep, cfg.t, &cfg.layouts, &SizeTable::embedded())?;
     write_atomic_in(&cfg.out, &png, ctx.tmp_dir.as_deref()).map_err(StageError::from)?;
     Ok(())
 }

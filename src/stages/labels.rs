@@ -6,14 +6,14 @@ use std::time::Instant;
 
 use serde_json::json;
 
-use crate::alfred::source::{read_episode, EpisodeRef, SourceError};
-use crate::alfred::task::TaskFilter;
+use crate::alfred::source::{read_episode, EpisodeRef};
 use crate::alfred::traj::{Parsed, Reason, Rejection};
 use crate::io::parquet::{OutputFile, ShardedWriter};
 use crate::io::{outdir::Staging, IoError};
 use crate::labels::tokens::PanoramaIndex;
 use crate::labels::{episode_labels, episode_row_batch, EpisodeLabels, EpisodeRow};
 use crate::pipeline::driver::{manifest_entry, publish, Read, Source};
+use crate::pipeline::StageError;
 use crate::pipeline::report::RunReport;
 use crate::pipeline::shard;
 use crate::pipeline::stage::{Outcome, StageConfig, StageCtx};
@@ -69,17 +69,6 @@ impl StageConfig for LabelsConfig {
             ..Outcome::of_report(&s.report, s.text(&self.out)).with_files(&self.out, &s.outputs)
         })
     }
-}
-
-/// Errors that stop the stage.
-#[derive(Debug, thiserror::Error)]
-pub enum StageError {
-    /// The input tree cannot be listed.
-    #[error(transparent)]
-    Source(#[from] SourceError),
-    /// An output cannot be written.
-    #[error(transparent)]
-    Io(#[from] IoError),
 }
 
 /// What the stage did.
@@ -141,8 +130,13 @@ enum Work {
     Failed(IoError),
 }
 
-fn work(r: &EpisodeRef, task: &TaskFilter, panoramas: Option<&PanoramaIndex>) -> Read<Work> {
-    let ep = match read_episode(r) {
+fn work(
+    r: &EpisodeRef,
+    source: &Source,
+    panoramas: Option<&PanoramaIndex>,
+) -> Read<Work> {
+    let task = &source.task;
+    let ep = match read_episode(r, source.cap()) {
         Err(e) => return Read::invalid(e, Work::Skipped(None)),
         Ok(Parsed::NoPlan {
             task_id,
@@ -251,7 +245,7 @@ pub fn run(cfg: &LabelsConfig, ctx: &StageCtx) -> Result<LabelsSummary, StageErr
         &all,
         ctx,
         &mut report,
-        |r| work(r, &cfg.source.task, panoramas.as_ref()),
+        |r| work(r, &cfg.source, panoramas.as_ref()),
         |c, report| {
             let row = match c.work {
                 Some(Work::Labelled(mut row, labels, missing_end)) => {
@@ -302,7 +296,7 @@ pub fn run(cfg: &LabelsConfig, ctx: &StageCtx) -> Result<LabelsSummary, StageErr
         None => staging.commit(tables)?,
         Some(sh) => staging.commit_merge(tables, &|_, f| sh.replaces(f))?,
     }
-    let entry = manifest_entry(cfg, ctx, start, &report, &outputs, json!({}));
+    let entry = manifest_entry(cfg, ctx, start, &report, &outputs, json!({}))?;
     publish(cfg, ctx, &entry)?;
     Ok(LabelsSummary {
         report,

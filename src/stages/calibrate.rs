@@ -9,11 +9,11 @@ use crate::alfred::traj::{Episode, Parsed, Reason, Rejection};
 use crate::detect::oracle::OracleDetector;
 use crate::io::write_atomic;
 use crate::pipeline::driver::{Episodes, Keep, Read};
-use crate::pipeline::fidelity::{
+use crate::fit::fidelity::{
     fidelity_markdown, fidelity_samples, fit, fit_put_rules, fit_slice_rules, held_detections,
     refine, rule_samples, size_samples, ClassSamples, FidelitySample,
 };
-use crate::pipeline::labels::StageError;
+use crate::pipeline::StageError;
 use crate::pipeline::report::RunReport;
 use crate::pipeline::stage::StageCtx;
 use crate::render::proxy::ProxyRenderer;
@@ -39,6 +39,8 @@ pub struct CalibrateConfig {
     pub samples_out: Option<PathBuf>,
     /// Render-in-the-loop refinement passes on the fit splits.
     pub refine: usize,
+    /// Largest episode file read, in MB.
+    pub max_file_mb: u64,
 }
 
 /// `f` on every valid episode with a plan of `all` through the episode
@@ -62,7 +64,7 @@ fn over_episodes<T: Send>(
         all,
         ctx,
         &mut pass,
-        |r| match read_episode_full(r) {
+        |r| match read_episode_full(r, episodes.cap) {
             Err(e) => Read::invalid(e, Vec::new()),
             Ok(Parsed::NoPlan { task_id, .. }) => {
                 Read::rejected(task_id, Rejection::expected(Reason::NoPlan), Vec::new())
@@ -117,6 +119,7 @@ pub fn run(
         &cfg.data,
         Some(&cfg.fit_splits),
         Keep::WithPlan,
+        crate::alfred::source::cap_bytes(cfg.max_file_mb),
     );
     let refs = fit_on.list()?;
     let mut report = RunReport::default();
@@ -184,6 +187,7 @@ pub fn run(
         &cfg.data,
         Some(std::slice::from_ref(split)),
         Keep::WithPlan,
+        crate::alfred::source::cap_bytes(cfg.max_file_mb),
     );
     let refs = held_out.list()?;
     let mut held_report = RunReport::default();
