@@ -1,7 +1,8 @@
 //! Embeds a digest of the sources (src/, Cargo.toml, Cargo.lock) as
 //! ALFRED_PREP_SOURCE_DIGEST: the "tool version" in a pipeline stage's
 //! fingerprint, so a changed build redoes the stages it might compute
-//! differently, and the same sources agree across machines.
+//! differently, and the same sources agree across machines. Also sets the
+//! cfgs that let the tests needing an outside tool run (see below).
 
 use std::path::{Path, PathBuf};
 
@@ -49,6 +50,20 @@ fn main() {
         "cargo:rustc-env=ALFRED_PREP_SOURCE_DIGEST={:016x}{:016x}",
         lanes[0], lanes[1]
     );
+    // The tests that need an outside tool run only where CI's variables
+    // say it is there (tests/python.rs, tests/slurm.rs); elsewhere cargo
+    // reports them as ignored.
+    println!("cargo:rustc-check-cfg=cfg(alfred_prep_python)");
+    println!("cargo:rustc-check-cfg=cfg(alfred_prep_slurm)");
+    for (var, cfg) in [
+        ("ALFRED_PREP_PYTHON", "alfred_prep_python"),
+        ("ALFRED_PREP_SLURM", "alfred_prep_slurm"),
+    ] {
+        println!("cargo:rerun-if-env-changed={var}");
+        if std::env::var_os(var).is_some_and(|v| !v.is_empty()) {
+            println!("cargo:rustc-cfg={cfg}");
+        }
+    }
     println!("cargo:rerun-if-changed=src");
     println!("cargo:rerun-if-changed=Cargo.toml");
     println!("cargo:rerun-if-changed=Cargo.lock");

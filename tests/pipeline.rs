@@ -516,3 +516,52 @@ fn rejected_episodes_give_exit_code_3_on_every_run_and_the_rest_is_written() {
     assert_eq!(concat(&read_table(&out.join("episodes"))).num_rows(), 4);
     assert!(out.join("metrics.md").exists());
 }
+
+/// A setting that changes what the stages read (`--max-file-mb`) is part
+/// of every stage's fingerprint: after it changes, no stage that reads the
+/// episodes says "up to date", and the episode the cap now rejects is
+/// rejected (exit 3).
+#[test]
+fn a_changed_read_limit_reruns_every_stage_that_reads_episodes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("alfred");
+    common::copy_tree(&common::fixture_data(), &data);
+    // One episode padded past 1 MB (trailing whitespace: still the same JSON).
+    let big = data.join(
+        "valid_unseen/pick_heat_then_place_in_recep-Egg-None-GarbageCan-10/trial_T20190908_113610_425142/traj_data.json",
+    );
+    let mut bytes = std::fs::read(&big).unwrap();
+    bytes.resize(2 << 20, b' ');
+    std::fs::write(&big, bytes).unwrap();
+    let pipe = tmp.path().join("p.toml");
+    let text = std::fs::read_to_string(fixture_toml())
+        .unwrap()
+        .replace(
+            "../fixtures/layouts",
+            &root().join("fixtures/layouts").display().to_string(),
+        )
+        .replace("../fixtures/alfred", &data.display().to_string());
+    std::fs::write(&pipe, text).unwrap();
+    let out = tmp.path().join("out");
+    let set = format!("out={}", out.display());
+    let p = pipe.to_str().unwrap();
+    let (code, table, err) = run(&["run", "-q", p, "--set", &set]);
+    assert_eq!(code, 0, "{table}\n{err}");
+
+    let (code, table, err) = run(&["run", "-q", p, "--set", &set, "--max-file-mb", "1"]);
+    let st = statuses(&table);
+    assert_eq!(st.len(), 6, "{table}");
+    for (stage, status) in &st {
+        assert_ne!(status, "up to date", "{stage} after --max-file-mb 1:\n{table}");
+    }
+    assert_eq!(code, 3, "the 2 MB episode is rejected now:\n{table}\n{err}");
+    assert!(err.contains("too_large"), "{err}");
+
+    // The same setting again: everything is up to date.
+    let (code, table, _) = run(&["run", "-q", p, "--set", &set, "--max-file-mb", "1"]);
+    assert_eq!(code, 3, "{table}");
+    assert!(
+        statuses(&table).values().all(|s| s == "up to date"),
+        "{table}"
+    );
+}

@@ -3,9 +3,10 @@
 //! through Hugging Face `datasets` (tests/python/test_loader.py).
 //!
 //! The interpreter is `ALFRED_PREP_PYTHON` (CI makes a venv with pyarrow,
-//! numpy and datasets, `.ci/run`); then the test is required to run, the
-//! `datasets` check included. Without it, `python3` is used when it has
-//! pyarrow and numpy, and the test says on stderr when it cannot run.
+//! numpy and datasets, `.ci/run`); the test then runs and fails when that
+//! interpreter lacks them. Without the variable (read when the tests are
+//! built) the test is reported as ignored, not as passed:
+//! `ALFRED_PREP_PYTHON=$(which python3) cargo test --test python` runs it.
 
 mod common;
 
@@ -13,21 +14,21 @@ use common::*;
 use std::process::Command;
 
 #[test]
+#[cfg_attr(
+    not(alfred_prep_python),
+    ignore = "set ALFRED_PREP_PYTHON to a python with pyarrow, numpy and datasets"
+)]
 fn python_loader_and_dataset_card() {
-    let required = std::env::var("ALFRED_PREP_PYTHON").ok();
-    let python = required.clone().unwrap_or_else(|| "python3".into());
+    let python = std::env::var("ALFRED_PREP_PYTHON")
+        .expect("ALFRED_PREP_PYTHON names the interpreter (it was set when the tests were built)");
     let has_pyarrow = Command::new(&python)
         .args(["-c", "import pyarrow, numpy"])
         .output()
         .is_ok_and(|o| o.status.success());
-    if !has_pyarrow {
-        assert!(
-            required.is_none(),
-            "ALFRED_PREP_PYTHON={python} has no pyarrow and numpy"
-        );
-        eprintln!("python_loader_and_dataset_card: no python3 with pyarrow and numpy: not run");
-        return;
-    }
+    assert!(
+        has_pyarrow,
+        "ALFRED_PREP_PYTHON={python} has no pyarrow and numpy"
+    );
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("out");
     let set = format!("out={}", out.display());

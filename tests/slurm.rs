@@ -9,8 +9,9 @@
 //!
 //! Needs Debian's slurmctld, slurmd, slurm-client and munge and root (slurmd
 //! starts jobs as their user). `.ci/run` installs them and sets
-//! `ALFRED_PREP_SLURM=1`, which makes the test required; without it the
-//! test says on stderr that it did not run.
+//! `ALFRED_PREP_SLURM=1`, which makes the test run (and fail where the
+//! packages or root are missing); without it (read when the tests are
+//! built) the test is reported as ignored, not as passed.
 
 mod common;
 
@@ -94,8 +95,11 @@ fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
 }
 
 #[test]
+#[cfg_attr(
+    not(alfred_prep_slurm),
+    ignore = "set ALFRED_PREP_SLURM=1 (needs root, Debian's slurmctld, slurmd, slurm-client, munge)"
+)]
 fn a_slurm_job_array_and_merge_equal_a_single_run() {
-    let required = std::env::var_os("ALFRED_PREP_SLURM").is_some();
     let have = ["munged", "slurmctld", "slurmd", "sbatch"].iter().all(|c| {
         Command::new("sh")
             .args(["-c", &format!("command -v {c}")])
@@ -103,16 +107,10 @@ fn a_slurm_job_array_and_merge_equal_a_single_run() {
             .is_ok_and(|o| o.status.success())
     });
     let root_user = output(Command::new("id").arg("-u")).trim() == "0";
-    if !(have && root_user) {
-        assert!(
-            !required,
-            "ALFRED_PREP_SLURM is set but munge/slurm are missing or not root"
-        );
-        eprintln!(
-            "a_slurm_job_array_and_merge_equal_a_single_run: no Slurm here (or not root): not run"
-        );
-        return;
-    }
+    assert!(
+        have && root_user,
+        "ALFRED_PREP_SLURM is set but munge/slurm are missing or this is not root"
+    );
     let tmp = tempfile::tempdir().unwrap();
     let t = tmp.path();
     let p = |n: &str| t.join(n).display().to_string();

@@ -90,6 +90,11 @@ impl Moments {
 /// token moments per split (the same for a sharded and a whole run).
 struct TableInfo {
     rows: BTreeMap<String, u64>,
+    /// Per ALFRED split, the files (relative to `OUT`) that hold its rows.
+    files: BTreeMap<String, Vec<String>>,
+    /// Some file holds rows of two splits (a table an older alfred-prep
+    /// wrote): the card cannot map splits to files.
+    mixed: bool,
     columns: Vec<String>,
     moments: BTreeMap<String, Moments>,
 }
@@ -99,8 +104,14 @@ fn table_info(dir: &Path, with_moments: bool) -> Result<Option<TableInfo>, IoErr
     if files.is_empty() {
         return Ok(None);
     }
+    let table = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let mut info = TableInfo {
         rows: BTreeMap::new(),
+        files: BTreeMap::new(),
+        mixed: false,
         columns: Vec::new(),
         moments: BTreeMap::new(),
     };
@@ -120,6 +131,7 @@ fn table_info(dir: &Path, with_moments: bool) -> Result<Option<TableInfo>, IoErr
             .with_projection(mask)
             .build()
             .map_err(|e| IoError::parquet(path, e))?;
+        let mut splits = std::collections::BTreeSet::new();
         for batch in reader {
             let batch = batch.map_err(|e| IoError::parquet(path, e.into()))?;
             let Some(split) = batch.column_by_name("split") else {
@@ -132,6 +144,9 @@ fn table_info(dir: &Path, with_moments: bool) -> Result<Option<TableInfo>, IoErr
             for i in 0..batch.num_rows() {
                 let s = split.value(i);
                 *info.rows.entry(s.to_string()).or_default() += 1;
+                if !splits.contains(s) {
+                    splits.insert(s.to_string());
+                }
                 let Some(vecs) = vecs else { continue };
                 let row = vecs.value(i);
                 let row = row.as_fixed_size_list();
@@ -146,6 +161,17 @@ fn table_info(dir: &Path, with_moments: bool) -> Result<Option<TableInfo>, IoErr
                     }
                 }
             }
+        }
+        info.mixed |= splits.len() > 1;
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        for sp in splits {
+            info.files
+                .entry(sp)
+                .or_default()
+                .push(format!("{table}/{name}"));
         }
     }
     Ok(Some(info))
@@ -259,16 +285,33 @@ pub fn write(out: &Path) -> Result<(), IoError> {
     manifest::update_stage(out, "dataset_card", json!({"outputs": files}))
 }
 
+/// The `data_files` of one table's config: one Hugging Face split per
+/// ALFRED split, each the files holding its rows (a shard never holds two
+/// splits). A table whose files mix splits, or has no rows, is one split
+/// `all`.
+fn data_files(name: &str, info: &TableInfo) -> String {
+    if info.mixed || info.files.is_empty() {
+        return format!("  - split: all\n    path: \"{name}/*.parquet\"\n");
+    }
+    let mut s = String::new();
+    for (split, files) in &info.files {
+        s.push_str(&format!("  - split: {split}\n    path:\n"));
+        for f in files {
+            s.push_str(&format!("    - \"{f}\"\n"));
+        }
+    }
+    s
+}
+
 fn card_text(tables: &[(&str, &str, &TableInfo)]) -> String {
     let mut s = String::from("---\nconfigs:\n");
-    for (i, (name, ..)) in tables.iter().enumerate() {
+    for (i, (name, _, info)) in tables.iter().enumerate() {
         s.push_str(&format!("- config_name: {name}\n"));
         if i == 0 {
             s.push_str("  default: true\n");
         }
-        s.push_str(&format!(
-            "  data_files:\n  - split: train\n    path: \"{name}/*.parquet\"\n"
-        ));
+        s.push_str("  data_files:\n");
+        s.push_str(&data_files(name, info));
     }
     s.push_str("tags:\n- embodied-ai\n- alfred\n- vision-and-language-navigation\n---\n\n");
     s.push_str(
@@ -281,8 +324,9 @@ fn card_text(tables: &[(&str, &str, &TableInfo)]) -> String {
     s.push_str(&format!(
         "Schema version {}, made by alfred-prep {} (see `info.json` for the counts, the class \
          vocabulary and the token statistics; `manifest.json` for the run). Every table carries \
-         the ALFRED split (`train`, `valid_seen`, ...) in its `split` column: the Hugging Face \
-         split `train` below is the whole table.\n\n",
+         the ALFRED split (`train`, `valid_seen`, ...) in its `split` column, and each ALFRED \
+         split is a Hugging Face split of the same name: `split=\"train\"` is the train split \
+         alone.\n\n",
         crate::schema::SCHEMA_VERSION,
         env!("CARGO_PKG_VERSION")
     ));
@@ -295,13 +339,27 @@ fn card_text(tables: &[(&str, &str, &TableInfo)]) -> String {
             per.join(", ")
         ));
     }
+    let (first, _, first_info) = &tables[0];
+    let splits: Vec<&str> = if first_info.mixed || first_info.files.is_empty() {
+        vec!["all"]
+    } else {
+        first_info.files.keys().map(String::as_str).collect()
+    };
+    let one = if splits.contains(&"train") {
+        "train"
+    } else {
+        splits[0]
+    };
     s.push_str(&format!(
-        "\n```python\nfrom datasets import load_dataset\nds = load_dataset(\"path/to/this/folder\")  # {}\nsteps = load_dataset(\"path/to/this/folder\", \"steps\")\n```\n\n\
+        "\n```python\nfrom datasets import load_dataset\n\
+         ds = load_dataset(\"path/to/this/folder\")  # {first}: one split each, {}\n\
+         {one} = load_dataset(\"path/to/this/folder\", split=\"{one}\")  # {first}, the {one} split alone\n\
+         steps = load_dataset(\"path/to/this/folder\", \"steps\", split=\"{one}\")\n```\n\n\
          Token class ids (`token_class_id`) come from a fixed vocabulary (`info.json` \
          `classes`; 0 is a class outside it), the same for every dataset alfred-prep writes. \
          `info.json` `token_vec` holds the mean and standard deviation of each token-vector \
          component per split, for normalisation (use `train`'s).\n",
-        tables[0].0
+        splits.join(", ")
     ));
     s
 }

@@ -100,7 +100,9 @@ pub fn writer_properties(schema_version: &str) -> WriterProperties {
 type FileWriter = ArrowWriter<HashingWriter<BufWriter<File>>>;
 
 /// Writes one table as shards of at most `episodes_per_shard` episodes into
-/// a staging folder.
+/// a staging folder. A shard never holds two ALFRED splits (a new one starts
+/// where the split changes), so the dataset card can map each split to its
+/// own files.
 pub struct ShardedWriter {
     dir: PathBuf,
     /// The table's folder name under `OUT`, e.g. `steps`.
@@ -109,6 +111,8 @@ pub struct ShardedWriter {
     episodes_per_shard: usize,
     current: Option<(FileWriter, PathBuf, u64)>,
     episodes_in_shard: usize,
+    /// The split of the open shard's episodes.
+    split: Option<String>,
     done: Vec<(PathBuf, u64, String)>,
     suffix: Option<String>,
 }
@@ -129,6 +133,7 @@ impl ShardedWriter {
             episodes_per_shard: episodes_per_shard.max(1),
             current: None,
             episodes_in_shard: 0,
+            split: None,
             done: Vec::new(),
             suffix: None,
         })
@@ -175,11 +180,15 @@ impl ShardedWriter {
         Ok(())
     }
 
-    /// Appends one episode's rows (possibly none); the episode counts
-    /// towards the shard size either way.
-    pub fn write_episode(&mut self, batch: &RecordBatch) -> Result<(), IoError> {
+    /// Appends the rows (possibly none) of one episode of ALFRED split
+    /// `split`; the episode counts towards the shard size either way.
+    pub fn write_episode(&mut self, split: &str, batch: &RecordBatch) -> Result<(), IoError> {
+        if self.current.is_some() && self.split.as_deref() != Some(split) {
+            self.close()?;
+        }
         if self.current.is_none() {
             self.open()?;
+            self.split = Some(split.to_string());
         }
         let (writer, path, rows) = self.current.as_mut().expect("open shard");
         if batch.num_rows() > 0 {
@@ -247,6 +256,26 @@ mod tests {
     }
 
     #[test]
+    fn a_shard_never_holds_two_splits() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = ShardedWriter::new(dir.path(), "t", schema(), 10).unwrap();
+        for (ep, split) in ["train", "train", "valid_seen", "valid_unseen", "valid_unseen"]
+            .iter()
+            .enumerate()
+        {
+            let batch = RecordBatch::try_new(
+                schema(),
+                vec![Arc::new(Int32Array::from(vec![ep as i32; 2]))],
+            )
+            .unwrap();
+            w.write_episode(split, &batch).unwrap();
+        }
+        let files = w.finish().unwrap();
+        assert_eq!(files.iter().map(|f| f.rows).collect::<Vec<_>>(), [4, 2, 4]);
+        assert_eq!(files[2].path, "t/part-00002-of-00003.parquet");
+    }
+
+    #[test]
     fn shards_by_episode_and_reads_back() {
         let dir = tempfile::tempdir().unwrap();
         let mut w = ShardedWriter::new(dir.path(), "t", schema(), 2).unwrap();
@@ -254,7 +283,7 @@ mod tests {
             let batch =
                 RecordBatch::try_new(schema(), vec![Arc::new(Int32Array::from(vec![ep; 3]))])
                     .unwrap();
-            w.write_episode(&batch).unwrap();
+            w.write_episode("train", &batch).unwrap();
         }
         let files = w.finish().unwrap();
         let names: Vec<_> = files.iter().map(|f| f.path.as_str()).collect();

@@ -249,10 +249,11 @@ pub fn run(cfg: &LabelsConfig, ctx: &StageCtx) -> Result<LabelsSummary, StageErr
         |c, report| {
             let row = match c.work {
                 Some(Work::Labelled(mut row, labels, missing_end)) => {
-                    steps.write_episode(&labels.steps)?;
-                    subgoals.write_episode(&labels.subgoals)?;
+                    let split = &c.episode.split;
+                    steps.write_episode(split, &labels.steps)?;
+                    subgoals.write_episode(split, &labels.subgoals)?;
                     if let (Some(w), Some(b)) = (examples.as_mut(), &labels.examples) {
-                        w.write_episode(b)?;
+                        w.write_episode(split, b)?;
                     }
                     if labels.usable_annotations == 0 {
                         // Steps are written, but no annotation gives
@@ -281,7 +282,7 @@ pub fn run(cfg: &LabelsConfig, ctx: &StageCtx) -> Result<LabelsSummary, StageErr
                 },
                 None => row,
             };
-            episode_rows.write_episode(&episode_row_batch(&row)?)?;
+            episode_rows.write_episode(&c.episode.split, &episode_row_batch(&row)?)?;
             Ok(())
         },
     )?;

@@ -447,7 +447,7 @@ pub fn run(cfg: &PanoramasConfig, ctx: &StageCtx) -> Result<PanoramasSummary, St
         |r| work(r, &names[r.path.as_path()], cfg, &tools, &plans, frames_root),
         |c, report| {
             if let Some((batch, n, f)) = c.work.transpose()?.flatten() {
-                writer.write_episode(&batch)?;
+                writer.write_episode(&c.episode.split, &batch)?;
                 report.written += 1;
                 views += n as u64;
                 frames.extend(f);

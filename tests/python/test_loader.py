@@ -61,13 +61,31 @@ def check_datasets(out, required):
         return
     os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
     info = read_info(out)
-    default = datasets.load_dataset(out, split="train")
-    assert default.num_rows == info["tables"]["examples"]["rows"], default
+    # Each ALFRED split is the Hugging Face split of its name, and holds
+    # that split's rows alone.
+    per_split = info["tables"]["examples"]["rows_per_split"]
+    everything = datasets.load_dataset(out)
+    assert sorted(everything.keys()) == sorted(per_split), (everything, per_split)
+    for split, rows in per_split.items():
+        d = datasets.load_dataset(out, split=split)
+        assert d.num_rows == rows, (split, d.num_rows, rows)
+        assert set(d["split"]) == {split}, (split, set(d["split"]))
+    if "train" not in per_split:
+        # No train episodes (the fixture): asking for train is an error,
+        # never the validation rows.
+        try:
+            d = datasets.load_dataset(out, split="train")
+        except ValueError:
+            pass
+        else:
+            raise AssertionError(f"split=train gave {d.num_rows} rows of {set(d['split'])}")
     for name, t in info["tables"].items():
-        d = datasets.load_dataset(out, name, split="train")
-        assert d.num_rows == t["rows"], (name, d.num_rows, t["rows"])
-        assert d.column_names == t["columns"], (name, d.column_names)
-    print(f"datasets: every table of the card loads ({', '.join(info['tables'])})")
+        for split, rows in t["rows_per_split"].items():
+            d = datasets.load_dataset(out, name, split=split)
+            assert d.num_rows == rows, (name, split, d.num_rows, rows)
+            assert set(d["split"]) == {split}, (name, split)
+            assert d.column_names == t["columns"], (name, d.column_names)
+    print(f"datasets: every table of the card loads, split by split ({', '.join(info['tables'])})")
 
 
 if __name__ == "__main__":
