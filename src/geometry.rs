@@ -1,5 +1,5 @@
 //! Poses on ALFRED's 0.25 m grid, discrete actions, angle wrapping and the
-//! THOR camera model (SPEC section 2).
+//! THOR camera model (contract §2).
 
 /// Grid step in metres.
 pub const GRID: f64 = 0.25;
@@ -163,7 +163,7 @@ pub fn wrap_deg(a: f64) -> f64 {
 pub const IMAGE_SIZE: f64 = 300.0;
 /// Field of view in degrees, both ways.
 pub const FOV_DEG: f64 = 60.0;
-/// Camera height above the agent's `y` (measured; SPEC section 2).
+/// Camera height above the agent's `y` (measured; contract §2).
 pub const CAMERA_Y_OFFSET: f64 = 0.675;
 /// The agent's `y` above the floor (THOR's agent centre height), metres.
 pub const AGENT_CENTRE_HEIGHT: f64 = 0.9;
@@ -182,7 +182,7 @@ pub fn view_camera(pose: &Pose, y_agent: f64, view: u8) -> Camera {
     Camera::new(pose.x(), y_agent, pose.z(), rot, pose.horizon as f64)
 }
 
-/// A camera looking out of an agent pose (SPEC section 2): position and
+/// A camera looking out of an agent pose (contract §2): position and
 /// the right, up and forward unit vectors.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Camera {

@@ -1,4 +1,4 @@
-//! Expert replay, goal poses and goal angles (SPEC section 3). Pure
+//! Expert replay, goal poses and goal angles (contract §3). Pure
 //! functions of an [`Episode`].
 
 use crate::alfred::traj::Episode;

@@ -276,7 +276,7 @@ pub fn steps() -> SchemaRef {
         Field::new("goal_sin", DataType::Float64, false),
         Field::new("goal_cos", DataType::Float64, false),
         Field::new("goal_dist", DataType::Float64, true),
-        // The object the agent holds before this step (SPEC 4), or null.
+        // The object the agent holds before this step (contract §4), or null.
         Field::new("held_object", DataType::Utf8, true),
     ])
 }

@@ -98,7 +98,7 @@ fn reference_policies_score_as_expected() {
             > 0
     );
 
-    // per_unit.parquet: one row per unit, with the SPEC columns.
+    // per_unit.parquet: one row per unit, with the contract's columns.
     let f = std::fs::File::open(out.join("per_unit.parquet")).unwrap();
     let b = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(f).unwrap();
     assert_eq!(

@@ -1,4 +1,4 @@
-//! Hostile and careless input at the process boundary (SPEC 1, issue
+//! Hostile and careless input at the process boundary (contract §1,
 //! "data safety"): each case names the file and the reason, never panics,
 //! never blocks, and leaves the rest of the run alone.
 
@@ -127,7 +127,7 @@ fn validity_gaps_of_spec_1() {
     }
     assert_eq!(reason_of(out.path(), "trial_back"), "high_idx_out_of_range");
     // The object-pose coordinate is a bad coordinate for labels too
-    // (SPEC 1's coordinate rule holds for every stage).
+    // (contract §1's coordinate rule holds for every stage).
     assert_eq!(reason_of(out.path(), "trial_f32"), "bad_coordinate");
     // panoramas reads the object poses: a bad coordinate, no panic.
     let (code, _, err) = run(&[

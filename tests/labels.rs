@@ -61,7 +61,7 @@ fn fixture_tables_hold_the_replayed_episodes() {
         (has_end.value(0), has_end.value(1), has_end.value(2)),
         (true, true, false)
     );
-    // SPEC quirk: valid_seen trial_T20190906_190942_706186 subgoal 2 ends off the planner location.
+    // A known quirk: valid_seen trial_T20190906_190942_706186 subgoal 2 ends off the planner location.
     assert_eq!(
         ints(&episodes, "location_mismatches"),
         vec![Some(1), Some(0), Some(0)]

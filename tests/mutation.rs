@@ -1,4 +1,4 @@
-//! Seeded mutation test (issue "data safety", kind 5): thousands of random
+//! Seeded mutation test (data safety): thousands of random
 //! byte and value mutations of the fixture's episodes, layouts and rollout
 //! lines go through the commands that read them. Every command must end
 //! with exit 0, 1 or 3 — never a panic (101), never a signal — whatever it

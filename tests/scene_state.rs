@@ -1,4 +1,4 @@
-//! The proxy world follows the expert (SPEC 4, scene state) on the
+//! The proxy world follows the expert (contract §4, scene state) on the
 //! fixture's stack_and_place episode: it picks up a pan (t = 15), puts it on
 //! a counter (t = 25), picks up an apple (t = 26), puts it into the pan
 //! (t = 27), picks up a knife (t = 33) and slices the apple (t = 37, the

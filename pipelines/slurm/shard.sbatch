@@ -1,7 +1,7 @@
 #!/bin/bash
 # One shard of a pipeline per array task; submitted by submit.sh (which
 # sets --array, --cpus-per-task and --mem). Arguments: PIPELINE SHARDS
-# [run flags, e.g. --set out=/shared/snp].
+# [run flags, e.g. --set out=/cluster/snp].
 #SBATCH --job-name=alfred-prep-shard
 #SBATCH --output=alfred-prep-%A_%a.log
 set -euo pipefail

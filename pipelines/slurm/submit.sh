@@ -6,7 +6,7 @@
 #       [--partition P] [--set key=value ...]
 #
 #   pipelines/slurm/submit.sh pipelines/stack_and_place.toml 16 --cpus 8 --mem 4G \
-#       --set data=/shared/json_2.1.0 --set layouts=/shared/layouts --set out=/shared/snp
+#       --set data=/cluster/json_2.1.0 --set layouts=/cluster/layouts --set out=/cluster/snp
 #
 # Defaults ask for what a small node gives: 1 CPU and 1G per shard (a
 # shard of the whole json_2.1.0 needs about 300 MB with one thread). The

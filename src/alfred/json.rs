@@ -16,8 +16,8 @@
 //! 1.15-1.16 s (1.05-1.06x); sonic-rs derive 1.33 s (1.21-1.23x).
 //!
 //! serde_json is within 15% on speed, but derive cannot read the files by
-//! SPEC 1's validity rules, so it is kept (the house issue's rule asks for
-//! the same rules):
+//! the validity rules of contract §1, so it is kept (serde derive would need
+//! the same rules written again):
 //! - `1e400` in a coordinate is a non-finite coordinate (`bad_coordinate`,
 //!   as Python's `json` reads it: `inf`); serde_json fails the whole parse
 //!   with "number out of range", a syntax error (`invalid_json`), before
@@ -25,7 +25,7 @@
 //!   changes every `serde_json::Value` in the crate) avoids that;
 //! - a key given twice keeps its last value (as Python's `json` does);
 //!   derive fails with "duplicate field";
-//! - the leniency of SPEC 1 (`plan: null` is no plan; `args`, `bbox`,
+//! - the leniency of contract §1 (`plan: null` is no plan; `args`, `bbox`,
 //!   `api_action` and `pddl_params` values of another type are ignored, and
 //!   a broken `object_poses` is an error only for the stages that draw the
 //!   scene) needs a hand-written visitor per object, which is this reader
@@ -288,7 +288,7 @@ impl<'a> Reader<'a> {
         self.expect_kind(Kind::Number, what)?;
         let text = self.number_raw()?;
         // Valid JSON beyond f64's range (`1e400`) reads as infinite: the
-        // callers' range checks name the field (SPEC 1: bad_coordinate).
+        // callers' range checks name the field (contract §1: bad_coordinate).
         match text.parse::<f64>() {
             Ok(v) => Ok(v),
             Err(_) => self.syntax(format!("not a number: {text}")),

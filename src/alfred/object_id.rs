@@ -1,4 +1,4 @@
-//! THOR object ids, `Type|+x.xx|+y.yy|+z.zz` (SPEC section 1): how a
+//! THOR object ids, `Type|+x.xx|+y.yy|+z.zz` (contract §1): how a
 //! movable object's id is formatted from its `object_poses` position.
 //!
 //! Each coordinate is the float32 value taken to 7 significant digits,

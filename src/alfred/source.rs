@@ -52,7 +52,7 @@ pub enum SourceError {
     },
 }
 
-/// ALFRED's split folder names (SPEC 1).
+/// ALFRED's split folder names (contract §1).
 pub const SPLITS: [&str; 5] = [
     "train",
     "valid_seen",
@@ -309,7 +309,7 @@ pub fn with_file_bytes<R>(
     })
 }
 
-/// A train or valid episode must have a plan (SPEC 1); test episodes
+/// A train or valid episode must have a plan (contract §1); test episodes
 /// without one are the expected `no_plan` skip.
 fn check_plan(split: &str, parsed: Parsed) -> Result<Parsed, Rejection> {
     match parsed {

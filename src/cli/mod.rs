@@ -166,11 +166,30 @@ impl Commands for Registry {
     }
 }
 
+/// A default that names the three-episode fixture: `rel` under the working
+/// directory when it is there (a checkout), else under the checkout this
+/// binary was built from when that still exists, else `rel` (and the
+/// command then says it cannot read it).
+fn fixture_default(rel: &str) -> PathBuf {
+    let here = PathBuf::from(rel);
+    if here.exists() {
+        return here;
+    }
+    let built_from = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(rel);
+    if built_from.exists() {
+        built_from
+    } else {
+        here
+    }
+}
+
 /// `--data`, shared by the commands that read episodes.
 #[derive(Debug, Args)]
 pub struct DataArg {
     /// json_2.1.0 root: split folders (train, valid_seen, ...) below it.
-    #[arg(long, default_value = "fixtures/alfred")]
+    /// The default is the fixture: ./fixtures/alfred in a checkout, else
+    /// the fixture of the checkout this binary was built from.
+    #[arg(long, default_value_os_t = fixture_default("fixtures/alfred"))]
     pub data: PathBuf,
 }
 
@@ -179,8 +198,9 @@ pub struct DataArg {
 pub struct SceneArgs {
     #[command(flatten)]
     data: DataArg,
-    /// ALFRED layouts folder (FloorPlanN-layout.npy, receptacle files).
-    #[arg(long, default_value = "fixtures/layouts")]
+    /// ALFRED layouts folder (FloorPlanN-layout.npy, -openable.json,
+    /// -objects.json). The default is the fixture's, found like --data's.
+    #[arg(long, default_value_os_t = fixture_default("fixtures/layouts"))]
     pub layouts: PathBuf,
 }
 

@@ -1,4 +1,4 @@
-//! Evaluating stored rollouts with ALFRED's metrics (SPEC section 5).
+//! Evaluating stored rollouts with ALFRED's metrics (contract §5).
 
 pub mod chart;
 pub mod f1;

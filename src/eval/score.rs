@@ -1,4 +1,4 @@
-//! Scoring one rollout unit against its episode (SPEC section 5).
+//! Scoring one rollout unit against its episode (contract §5).
 
 use crate::alfred::traj::Episode;
 use crate::eval::f1::{compute_exact, compute_f1};

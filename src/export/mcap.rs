@@ -1,4 +1,4 @@
-//! Per-episode MCAP files for Foxglove (SPEC section 6): the eight views as
+//! Per-episode MCAP files for Foxglove (contract §6): the eight views as
 //! `foxglove.CompressedImage` (PNG) with a `foxglove.CameraCalibration`
 //! each, their boxes as `foxglove.ImageAnnotations`, the agent pose and the
 //! eight camera frames as `foxglove.FrameTransform`, the goal direction as

@@ -1,5 +1,5 @@
 //! Fitting the proxy's box sizes from ALFRED's own interaction boxes, and
-//! measuring the proxy's fidelity against THOR's boxes (SPEC section 4).
+//! measuring the proxy's fidelity against THOR's boxes (contract §4).
 //!
 //! Every interaction action stores THOR's box of its target at a known
 //! agent pose, and the target's position is in its object id, so the box's
@@ -186,7 +186,7 @@ pub fn refine(mut table: SizeTable, samples: &[FidelitySample], min_samples: usi
 #[derive(Debug, Clone, PartialEq)]
 pub struct FidelitySample {
     /// Which interactions the sample measures: [`FIRST`] or one of the
-    /// state kinds of SPEC 4 ([`STATE_KINDS`]).
+    /// state kinds of contract §4 ([`STATE_KINDS`]).
     pub kind: &'static str,
     /// Target class.
     pub class: String,
@@ -249,12 +249,12 @@ pub fn iou(a: [i32; 4], b: [i32; 4]) -> f64 {
     }
 }
 
-/// The first interaction with a target never moved (SPEC 4, fidelity protocol).
+/// The first interaction with a target never moved (contract §4, fidelity protocol).
 pub const FIRST: &str = "first_interaction";
-/// The state kinds of SPEC 4 ("Fidelity of the state").
+/// The state kinds of contract §4 ("Fidelity of the state").
 pub const STATE_KINDS: [&str; 3] = ["pickup_moved", "pickup_slice", "open_recep"];
 
-/// SPEC's fidelity protocols for one episode, the scene following the
+/// The contract's fidelity protocols for one episode, the scene following the
 /// expert: the first interaction with each target (no `Sliced` in its id,
 /// not picked up earlier) and the state kinds (`pickup_moved`: PickupObject
 /// of an object the expert put before; `pickup_slice`: PickupObject of a
@@ -344,7 +344,7 @@ fn centre_in(c: (f64, f64), b: [i32; 4]) -> bool {
 }
 
 /// Navigation-step views (all eight per step), and those among them with
-/// a detection of the object the agent holds (SPEC 4: there must be none).
+/// a detection of the object the agent holds (contract §4: there must be none).
 pub fn held_detections(
     ep: &Episode,
     initial: Scene,
@@ -692,7 +692,7 @@ pub fn fit_slice_rules(samples: &[RuleSample], min_samples: usize) -> BTreeMap<S
 }
 
 /// The fidelity report as Markdown: the kinds side by side (first
-/// interactions and SPEC 4's state kinds), the held-object check, then
+/// interactions and contract §4's state kinds), the held-object check, then
 /// first interactions per class.
 pub fn fidelity_markdown(samples: &[FidelitySample], split: &str, held: (usize, usize)) -> String {
     let line = |name: &str, v: &[&FidelitySample]| {
@@ -715,7 +715,7 @@ pub fn fidelity_markdown(samples: &[FidelitySample], split: &str, held: (usize, 
         samples.iter().filter(|s| s.kind == kind).collect()
     };
     let mut md = format!(
-        "# Proxy fidelity on {split}\n\nProxy view 0 vs THOR's stored box at each interaction (SPEC 4), the scene following the expert.\n\n\
+        "# Proxy fidelity on {split}\n\nProxy view 0 vs THOR's stored box at each interaction (contract §4), the scene following the expert.\n\n\
          | kind | targets | detected % | centre inside % | median IoU |\n|---|---|---|---|---|\n"
     );
     for kind in std::iter::once(FIRST).chain(STATE_KINDS) {

@@ -1,4 +1,4 @@
-//! Label rows of one episode (SPEC section 3): the per-step goal angles and
+//! Label rows of one episode (contract §3): the per-step goal angles and
 //! the granular (per annotation and subgoal) instruction examples. Pure:
 //! values in, Arrow record batches out.
 

@@ -1,4 +1,4 @@
-//! Spatial tokens (SPEC section 4): a detected box in view p placed in
+//! Spatial tokens (contract §4): a detected box in view p placed in
 //! panoramic, agent-body coordinates.
 
 use std::collections::HashMap;

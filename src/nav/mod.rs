@@ -1,4 +1,4 @@
-//! Navigation without a simulator (SPEC section 5): the walkable grid an
+//! Navigation without a simulator (contract §5): the walkable grid an
 //! agent moves on, ALFRED's shortest-path success criterion as a lazily
 //! grown distance field per (floor plan, target), and the replay of one
 //! navigation unit.

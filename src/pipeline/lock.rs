@@ -1,4 +1,4 @@
-//! One writer per output folder (SPEC 7) and the temporary files of stage
+//! One writer per output folder (contract §7) and the temporary files of stage
 //! runs under `OUT/.state/tmp/`.
 
 use std::path::{Path, PathBuf};
@@ -59,7 +59,7 @@ pub fn clear_leftovers(out: &Path, mode: Mode) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Takes the output folder for one writer (SPEC 7, issue "one writer per
+/// Takes the output folder for one writer (contract §7, "one writer per
 /// output"): `${out}/.state/lock` exclusively for a whole run, a merge and
 /// every direct command; shards of one run share it (they write disjoint
 /// files), but never with shards of another count, and each shard runs

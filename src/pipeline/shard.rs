@@ -23,7 +23,7 @@ pub fn stage_dir(stage: &str, shard: Option<Shard>) -> String {
     }
 }
 
-/// The "first episode of a task_id in path order wins" rule (SPEC 1): an
+/// The "first episode of a task_id in path order wins" rule (contract §1): an
 /// episode claims its task_id when its file is valid (whatever happens to it
 /// afterwards: filtered, no plan, bad layout); a later valid episode with the
 /// same task_id is `duplicate_task_id`.

@@ -218,7 +218,7 @@ impl<T: StageConfig> Stage for T {
     }
 }
 
-/// Refuses a stage whose output lies on one of its inputs (SPEC 7).
+/// Refuses a stage whose output lies on one of its inputs (contract §7).
 pub fn check(stage: &dyn Stage, shard: Option<Shard>) -> anyhow::Result<()> {
     refuse_onto_inputs("--out", &stage.out_file(shard), &stage.inputs())?;
     Ok(())

@@ -1,4 +1,4 @@
-//! A proxy scene per episode (SPEC section 4): every object ALFRED tells
+//! A proxy scene per episode (contract §4): every object ALFRED tells
 //! us about, as a box with a THOR object id and class, plus floor and walls
 //! around the reachable area.
 

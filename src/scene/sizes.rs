@@ -26,7 +26,7 @@ pub struct SizeTable {
     /// object id (THOR positions are pivots, often at the bottom).
     #[serde(default)]
     pub offsets: BTreeMap<String, f64>,
-    /// Per receptacle class: where a put object lies (SPEC 4, scene state).
+    /// Per receptacle class: where a put object lies (contract §4, scene state).
     #[serde(default)]
     pub placements: BTreeMap<String, PutRule>,
     /// The placement of receptacle classes without their own rule.

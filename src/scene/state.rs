@@ -1,4 +1,4 @@
-//! The scene as a function of the step (SPEC 4, "Scene state through the
+//! The scene as a function of the step (contract §4, "Scene state through the
 //! episode"): the initial scene with the expert's interactions before step
 //! t applied in order. A stage walks the episode once and changes the scene
 //! it holds only at interaction steps, so the work per view does not grow.

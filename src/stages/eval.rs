@@ -1,5 +1,5 @@
 //! The `eval` stage: scores stored rollouts with ALFRED's metrics
-//! (SPEC section 5) and writes `per_unit.parquet`, `metrics.json`,
+//! (contract §5) and writes `per_unit.parquet`, `metrics.json`,
 //! `metrics.md` and `metrics.png`.
 
 use std::collections::{BTreeMap, HashMap, HashSet};

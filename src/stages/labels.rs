@@ -1,5 +1,5 @@
 //! The `labels` stage: every expert trajectory replayed into the `steps`,
-//! `subgoals` and `episodes` tables (SPEC sections 1-3).
+//! `subgoals` and `episodes` tables (contract §1-3).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;

@@ -1,5 +1,5 @@
 //! The `rollouts` stage: reference rollouts from simple policies, so the
-//! metrics can be checked against known answers (SPEC section 5).
+//! metrics can be checked against known answers (contract §5).
 
 use std::path::{Path, PathBuf};
 

@@ -3,16 +3,13 @@
 # side with the straightforward Python baseline (tests/bench/labels_baseline.py).
 # Prints wall time, episodes/s, MB/s and peak RSS of each.
 #
-#   tests/bench/labels.sh [DATA_ROOT]   (default: unpacks ../shared/alfred into /tmp)
+#   tests/bench/labels.sh DATA_ROOT   (or ALFRED_DATA=DATA_ROOT tests/bench/labels.sh)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-data=${1:-}
-if [ -z "$data" ]; then
-  data=/tmp/alfred-bench/json_2.1.0
-  if [ ! -d "$data" ]; then
-    mkdir -p /tmp/alfred-bench
-    tar -I zstd -xf ../shared/alfred/json_2.1.0.tar.zst -C /tmp/alfred-bench
-  fi
+data=${1:-${ALFRED_DATA:-}}
+if [ ! -d "$data" ]; then
+  echo "usage: $0 DATA_ROOT (or set ALFRED_DATA): ALFRED's json_2.1.0 tree (README, 'The real dataset')" >&2
+  exit 1
 fi
 cargo build --release --quiet
 bin=target/release/alfred-prep

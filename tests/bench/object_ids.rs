@@ -1,4 +1,4 @@
-//! Checks SPEC section 1's claim on a json_2.1.0 tree: the `object_poses`
+//! Checks contract §1's claim on a json_2.1.0 tree: the `object_poses`
 //! positions, formatted by `alfred::object_id`, reproduce every first
 //! PickupObject and SliceObject target id.
 //! `cargo run --release --example object_ids -- DATA_ROOT`.

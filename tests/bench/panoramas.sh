@@ -2,14 +2,14 @@
 # Benchmark: render + detect over valid_seen and valid_unseen (about 170k
 # views) with the proxy renderer and the oracle; prints views/s and peak RSS.
 #
-#   tests/bench/panoramas.sh [DATA_ROOT] [LAYOUTS]
+#   tests/bench/panoramas.sh DATA_ROOT LAYOUTS   (or set ALFRED_DATA, ALFRED_LAYOUTS)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-data=${1:-/tmp/alfred-bench/json_2.1.0}
-layouts=${2:-../shared/alfred/layouts}
-if [ ! -d "$data" ]; then
-  mkdir -p /tmp/alfred-bench
-  tar -I zstd -xf ../shared/alfred/json_2.1.0.tar.zst -C /tmp/alfred-bench
+data=${1:-${ALFRED_DATA:-}}
+layouts=${2:-${ALFRED_LAYOUTS:-}}
+if [ ! -d "$data" ] || [ ! -d "$layouts" ]; then
+  echo "usage: $0 DATA_ROOT LAYOUTS (or set ALFRED_DATA and ALFRED_LAYOUTS): ALFRED's json_2.1.0 tree and its layouts folder (README, 'The real dataset')" >&2
+  exit 1
 fi
 cargo build --release --quiet
 out=$(mktemp -d)

@@ -1,5 +1,5 @@
 //! `traj_data.json`: the episode model the stages use and its validation
-//! from the wire fields (SPEC section 1). The wire reader is [`wire`], the
+//! from the wire fields (contract §1). The wire reader is [`wire`], the
 //! rejection taxonomy [`reject`].
 
 mod reject;

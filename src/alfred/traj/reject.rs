@@ -1,4 +1,4 @@
-//! The rejection taxonomy of SPEC 1: why an input was rejected (invalid)
+//! The rejection taxonomy of contract §1: why an input was rejected (invalid)
 //! or skipped (expected), with a detail for a person.
 
 /// Why an episode was rejected (invalid input) or skipped (expected).
