@@ -1,4 +1,4 @@
-//! The module layers (README "Code map"): every `crate::` path in `src/`
+//! The module layers (ARCHITECTURE.md, "Layers"): every `crate::` path in `src/`
 //! goes from a top-level module to one in a lower layer, never up or
 //! sideways, so the top-level modules form an acyclic graph and each file's
 //! layer is known.

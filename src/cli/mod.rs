@@ -3,7 +3,7 @@
 //! and the commands that are not pipeline stages (`calibrate`, `run`,
 //! `schema`).
 //!
-//! A stage command is its library stage (`pipeline/<stage>.rs`: config,
+//! A stage command is its library stage (`stages/<stage>.rs`: config,
 //! `Stage` impl, run), its flags here (`cli/<stage>.rs`: a clap struct and
 //! `StageArgs`), and one line of [`STAGES`]. The same line serves the
 //! direct command (`alfred-prep labels ...`) and a pipeline file's

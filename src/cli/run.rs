@@ -22,8 +22,8 @@ use alfred_prep::pipeline::shard::Shard;
 /// rollouts) over a deterministic 1/N of the episodes, writing
 /// shard-tagged files beside the other shards'; once all N are done,
 /// `--merge N` joins them (manifest entries, rollout files) and runs the
-/// stages that need every episode (eval, show). See the README for Slurm
-/// job arrays and Kubernetes Indexed Jobs.
+/// stages that need every episode (eval, show). pipelines/slurm/submit.sh
+/// runs the shards as a Slurm job array and the merge after them.
 ///
 /// Examples:
 ///   alfred-prep run pipelines/fixture.toml
