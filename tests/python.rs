@@ -40,10 +40,8 @@ fn python_loader_and_dataset_card() {
         .arg(&out)
         .env("HF_HOME", tmp.path().join("hf"))
         .env("HF_DATASETS_OFFLINE", "1")
-        .env("HF_HUB_OFFLINE", "1");
-    if required.is_some() {
-        cmd.arg("--require-datasets");
-    }
+        .env("HF_HUB_OFFLINE", "1")
+        .arg("--require-datasets");
     let o = cmd.output().unwrap();
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(
@@ -55,7 +53,5 @@ fn python_loader_and_dataset_card() {
         stdout.contains("padded batches match the table"),
         "{stdout}"
     );
-    if required.is_some() {
-        assert!(stdout.contains("every table of the card loads"), "{stdout}");
-    }
+    assert!(stdout.contains("every table of the card loads"), "{stdout}");
 }

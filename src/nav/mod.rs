@@ -169,11 +169,108 @@ pub struct NavOutcome {
     pub fails: u32,
 }
 
-/// Replays a unit's actions from `start` on the walkable grid and checks
-/// ALFRED's success criterion after every navigation action (failed ones
-/// included). Interaction actions fail and leave the pose; ten failures or
-/// 1000 actions end the unit. With no actions, only the episode's first
-/// subgoal is scored, at its start pose.
+/// One navigation unit as it is walked, action by action: the pose on the
+/// walkable grid, the failed and executed actions, and ALFRED's success
+/// test after every navigation action (failed ones included). Interaction
+/// actions fail and leave the pose; the tenth failure or the 1000th action
+/// ends the unit. `eval` replays stored actions through it and `navigate`
+/// steps it while the agent acts, so both judge a unit alike.
+pub struct Walker<'w> {
+    /// Where the agent stands.
+    pub pose: Pose,
+    walkable: &'w HashSet<(i32, i32)>,
+    goal: GridGoal,
+    fails: u32,
+    executed: u32,
+}
+
+/// What one action did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Step {
+    /// The action succeeded (a move into a walkable cell, a turn, a look
+    /// within [-30, 60]).
+    pub ok: bool,
+    /// The unit ended with this action.
+    pub end: Option<NavOutcome>,
+}
+
+impl<'w> Walker<'w> {
+    /// A unit starting at `start` towards `goal`.
+    pub fn new(start: Pose, walkable: &'w HashSet<(i32, i32)>, goal: GridGoal) -> Self {
+        Walker {
+            pose: start,
+            walkable,
+            goal,
+            fails: 0,
+            executed: 0,
+        }
+    }
+
+    /// Actions executed so far (failed ones included).
+    pub fn executed(&self) -> u32 {
+        self.executed
+    }
+
+    /// Applies one action.
+    pub fn act(&mut self, a: Action, field: &mut DistanceField) -> Step {
+        self.executed += 1;
+        let next = match a {
+            Action::MoveAhead => Action::MoveAhead
+                .apply(self.pose)
+                .filter(|p| self.walkable.contains(&(p.gx, p.gz))),
+            a if a.is_navigation() => a.apply(self.pose),
+            _ => None,
+        };
+        let ok = next.is_some();
+        match next {
+            Some(p) => self.pose = p,
+            None => {
+                self.fails += 1;
+                if self.fails >= MAX_FAILS {
+                    return Step {
+                        ok,
+                        end: Some(self.outcome(false)),
+                    };
+                }
+            }
+        }
+        let end = if a.is_navigation() && field.reached(&self.pose, self.goal.horizon) {
+            Some(self.outcome(true))
+        } else if self.executed as usize >= MAX_STEPS {
+            Some(self.outcome(false))
+        } else {
+            None
+        };
+        Step { ok, end }
+    }
+
+    fn outcome(&self, success: bool) -> NavOutcome {
+        NavOutcome {
+            success,
+            pl: self.executed,
+            fails: self.fails,
+        }
+    }
+
+    /// The outcome of a unit that stops here (`<<stop>>`, or its actions
+    /// ran out): a failure, but for an immediate stop on the episode's
+    /// first subgoal, which is scored at its start pose.
+    pub fn stop(&self, first_subgoal: bool, field: &mut DistanceField) -> NavOutcome {
+        if self.executed == 0 {
+            let success = first_subgoal && field.reached(&self.pose, self.goal.horizon);
+            return NavOutcome {
+                success,
+                pl: u32::from(success),
+                fails: 0,
+            };
+        }
+        self.outcome(false)
+    }
+}
+
+/// Replays a unit's actions from `start` on the walkable grid ([`Walker`]).
+/// With no actions, only the episode's first subgoal is scored, at its
+/// start pose.
 pub fn replay_nav_unit(
     start: Pose,
     actions: &[Action],
@@ -182,48 +279,13 @@ pub fn replay_nav_unit(
     field: &mut DistanceField,
     goal: &GridGoal,
 ) -> NavOutcome {
-    if actions.is_empty() {
-        let success = first_subgoal && field.reached(&start, goal.horizon);
-        return NavOutcome {
-            success,
-            pl: u32::from(success),
-            fails: 0,
-        };
-    }
-    let mut pose = start;
-    let mut fails = 0;
-    let mut executed = 0;
-    for &a in actions.iter().take(MAX_STEPS) {
-        executed += 1;
-        let next = match a {
-            Action::MoveAhead => Action::MoveAhead
-                .apply(pose)
-                .filter(|p| walkable.contains(&(p.gx, p.gz))),
-            a if a.is_navigation() => a.apply(pose),
-            _ => None,
-        };
-        match next {
-            Some(p) => pose = p,
-            None => {
-                fails += 1;
-                if fails >= MAX_FAILS {
-                    break;
-                }
-            }
-        }
-        if a.is_navigation() && field.reached(&pose, goal.horizon) {
-            return NavOutcome {
-                success: true,
-                pl: executed,
-                fails,
-            };
+    let mut w = Walker::new(start, walkable, *goal);
+    for &a in actions {
+        if let Some(end) = w.act(a, field).end {
+            return end;
         }
     }
-    NavOutcome {
-        success: false,
-        pl: executed,
-        fails,
-    }
+    w.stop(first_subgoal, field)
 }
 
 /// The walkable grid of one floor plan: `layout.npy`, plus every cell an

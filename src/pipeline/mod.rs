@@ -8,6 +8,7 @@
 pub mod driver;
 pub mod error;
 pub mod fingerprint;
+pub mod index;
 pub mod lock;
 pub mod plan;
 pub mod progress;
