@@ -12,6 +12,7 @@
 pub mod calibrate;
 pub mod eval;
 pub mod labels;
+pub mod navigate;
 pub mod panoramas;
 pub mod rollouts;
 pub mod run;
@@ -57,10 +58,11 @@ enum Command {
 }
 
 /// The stage commands, in `--help` order: one line per stage.
-pub const STAGES: [StageCommand; 5] = [
+pub const STAGES: [StageCommand; 6] = [
     StageCommand::of::<labels::LabelsArgs>(),
     StageCommand::of::<panoramas::PanoramasArgs>(),
     StageCommand::of::<rollouts::RolloutsArgs>(),
+    StageCommand::of::<navigate::NavigateArgs>(),
     StageCommand::of::<eval::EvalArgs>(),
     StageCommand::of::<show::ShowArgs>(),
 ];

@@ -63,16 +63,34 @@ enum StepsArg {
 
 /// `--renderer`.
 #[derive(Debug, Clone, Copy, ValueEnum)]
-enum RendererArg {
+pub enum RendererArg {
     /// The embedded proxy: the scene's objects rasterised as boxes.
     Proxy,
 }
 
 /// `--detector`.
 #[derive(Debug, Clone, Copy, ValueEnum)]
-enum DetectorArg {
+pub enum DetectorArg {
     /// The renderer's own boxes.
     Oracle,
+}
+
+impl RendererArg {
+    /// The library's name for it.
+    pub fn kind(self) -> RendererKind {
+        match self {
+            RendererArg::Proxy => RendererKind::Proxy,
+        }
+    }
+}
+
+impl DetectorArg {
+    /// The library's name for it.
+    pub fn kind(self) -> DetectorKind {
+        match self {
+            DetectorArg::Oracle => DetectorKind::Oracle,
+        }
+    }
 }
 
 /// `--frames`.
@@ -101,12 +119,8 @@ impl StageArgs for PanoramasArgs {
                 StepsArg::Nav => Steps::Nav,
                 StepsArg::All => Steps::All,
             },
-            renderer: match a.renderer {
-                RendererArg::Proxy => RendererKind::Proxy,
-            },
-            detector: match a.detector {
-                DetectorArg::Oracle => DetectorKind::Oracle,
-            },
+            renderer: a.renderer.kind(),
+            detector: a.detector.kind(),
             size_table: sizes.source,
             sizes_file: a.sizes,
             episodes_per_shard: a.episodes_per_shard.max(1),

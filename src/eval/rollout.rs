@@ -58,6 +58,10 @@ pub struct Rollout {
     pub final_state: Option<FinalState>,
     /// Given goal conditions `[met, total]` (goal mode).
     pub goal_conditions: Option<(u32, u32)>,
+    /// The agent's estimate of the goal angle, `[sin, cos]`, at each
+    /// observation it answered (subgoal mode, from `navigate`): entry t is
+    /// for the pose before action t; empty when none was given.
+    pub goal_pred: Vec<Option<[f64; 2]>>,
 }
 
 /// A rollout line as it is written (`schemas/rollout.schema.json`); other
@@ -83,6 +87,8 @@ struct Line {
     cooled: Option<Vec<String>>,
     #[serde(default)]
     cleaned: Option<Vec<String>>,
+    #[serde(default)]
+    goal_pred: Option<Vec<Option<[f64; 2]>>>,
 }
 
 /// `final_state`: THOR's metadata subset.
@@ -219,6 +225,7 @@ fn record(w: Line) -> Result<Rollout, LineError> {
         success: w.success,
         final_state,
         goal_conditions,
+        goal_pred: w.goal_pred.unwrap_or_default(),
     })
 }
 
@@ -235,6 +242,9 @@ pub fn to_line(r: &Rollout) -> String {
     o.insert("actions".into(), json!(names));
     if let Some(s) = r.success {
         o.insert("success".into(), json!(s));
+    }
+    if r.goal_pred.iter().any(Option::is_some) {
+        o.insert("goal_pred".into(), json!(r.goal_pred));
     }
     serde_json::to_string(&Value::Object(o)).expect("JSON serialises")
 }
@@ -365,6 +375,8 @@ pub fn json_schema() -> Value {
                         "properties": {"objectId": {"type": "string"}}}}
                 }
             },
+            "goal_pred": {"type": "array", "items": {"type": ["array", "null"], "items": {"type": "number"}, "minItems": 2, "maxItems": 2},
+                "description": "navigate: the agent's [sin, cos] of the goal angle at each observation it answered (entry t: the pose before action t), null where it gave none"},
             "heated": strings.clone(),
             "cooled": strings.clone(),
             "cleaned": strings

@@ -10,6 +10,8 @@ use crate::alfred::layout::Layout;
 use crate::alfred::traj::GridGoal;
 use crate::geometry::{Action, Pose};
 
+pub mod policy;
+
 /// ALFRED's SCENE_PADDING x 2: the graph spans the layout's box plus this.
 pub const PADDING: i32 = 30;
 /// ALFRED's `min_reach_distance`: success when fewer actions remain.

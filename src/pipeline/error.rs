@@ -19,6 +19,9 @@ pub enum StageError {
     /// The stage's config cannot be written as JSON (for its record).
     #[error("the stage's configuration cannot be serialised: {0}")]
     Config(#[from] serde_json::Error),
+    /// A stage's own failure (an external agent that broke the protocol).
+    #[error(transparent)]
+    Other(Box<dyn std::error::Error + Send + Sync>),
     /// The `--grid` file cannot be used.
     #[error(transparent)]
     Grid(#[from] crate::nav::GridError),

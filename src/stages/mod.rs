@@ -6,6 +6,7 @@
 pub mod calibrate;
 pub mod eval;
 pub mod labels;
+pub mod navigate;
 pub mod panoramas;
 pub mod rollouts;
 pub mod show;
