@@ -569,7 +569,7 @@ fn labels_without_panoramas_empty_the_examples_of_an_earlier_run() {
         &["--panoramas", pano.to_str().unwrap()],
     );
     assert_eq!(code, 0, "{err}");
-    assert_eq!(shards(&out.path().join("examples")).len(), 1);
+    assert_eq!(shards(&out.path().join("examples")).len(), 2);
     let (code, err) = labels(&fixture_data(), out.path(), &[]);
     assert_eq!(code, 0, "{err}");
     assert!(shards(&out.path().join("examples")).is_empty());

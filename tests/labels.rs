@@ -171,9 +171,14 @@ fn fixture_tables_hold_the_replayed_episodes() {
     // The manifest lists every output with its row count and hash.
     let m = alfred_prep::io::manifest::read(&out).unwrap();
     let outputs = m["stages"]["labels"]["outputs"].as_array().unwrap();
-    assert_eq!(outputs.len(), 3);
-    assert_eq!(outputs[0]["path"], "steps/part-00000-of-00001.parquet");
-    assert_eq!(outputs[0]["rows"], steps.num_rows() as u64);
+    // One file per table and split (valid_seen, valid_unseen).
+    assert_eq!(outputs.len(), 6);
+    assert_eq!(outputs[0]["path"], "steps/part-00000-of-00002.parquet");
+    assert_eq!(outputs[1]["path"], "steps/part-00001-of-00002.parquet");
+    assert_eq!(
+        outputs[0]["rows"].as_u64().unwrap() + outputs[1]["rows"].as_u64().unwrap(),
+        steps.num_rows() as u64
+    );
     assert_eq!(m["stages"]["labels"]["counts"]["quirks"]["missing_end"], 1);
 }
 
@@ -182,7 +187,7 @@ fn schema_metadata_and_types() {
     let tmp = tempfile::tempdir().unwrap();
     let (code, err) = labels(&fixture_data(), tmp.path(), &[]);
     assert_eq!(code, 0, "{err}");
-    let f = std::fs::File::open(tmp.path().join("steps/part-00000-of-00001.parquet")).unwrap();
+    let f = std::fs::File::open(tmp.path().join("steps/part-00000-of-00002.parquet")).unwrap();
     let b = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(f).unwrap();
     assert_eq!(
         b.schema()

@@ -86,11 +86,10 @@ fn output_bytes_do_not_depend_on_jobs_and_bad_layouts_are_reported() {
     assert_eq!(panoramas(&a, &["--jobs", "1"]).0, 0);
     assert_eq!(panoramas(&b, &["--jobs", "2"]).0, 0);
     let (sa, sb) = (shards(&a.join("panoramas")), shards(&b.join("panoramas")));
-    assert_eq!(sa.len(), 1);
-    assert_eq!(
-        std::fs::read(&sa[0]).unwrap(),
-        std::fs::read(&sb[0]).unwrap()
-    );
+    assert_eq!(sa.len(), 2, "one file per split");
+    for (fa, fb) in sa.iter().zip(&sb) {
+        assert_eq!(std::fs::read(fa).unwrap(), std::fs::read(fb).unwrap());
+    }
 
     // A layouts folder missing FloorPlan10: that episode is rejected, the others written.
     let layouts = tmp.path().join("layouts");

@@ -359,9 +359,12 @@ fn shards_merge_into_the_unsharded_dataset() {
             .collect();
         assert_eq!(
             names,
+            // Shard 0 holds one valid_seen episode; shard 1 the other
+            // valid_seen one and the valid_unseen one: a file per split.
             [
                 "shard-00000-of-00002.part-00000-of-00001.parquet",
-                "shard-00001-of-00002.part-00000-of-00001.parquet"
+                "shard-00001-of-00002.part-00000-of-00002.parquet",
+                "shard-00001-of-00002.part-00001-of-00002.parquet"
             ],
             "{t}"
         );
