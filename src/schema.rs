@@ -248,6 +248,13 @@ row_table! {
         pub gc_total: Option<i32>,
         /// `ok` or why the unit was left out of the metrics.
         pub status: String,
+        /// The median over the unit's steps of the agent's goal-angle
+        /// error in degrees, |wrap(atan2(goal_pred) - true angle)|, where
+        /// the rollout gives `goal_pred` (from `navigate`).
+        pub goal_err_deg: Option<f64>,
+        /// Every step's error (for the split's median and mean; not a
+        /// column).
+        [skip] pub goal_errs: Vec<f64>,
     }
 }
 

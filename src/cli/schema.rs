@@ -21,9 +21,12 @@ pub fn run(args: SchemaArgs) -> anyhow::Result<u8> {
     let mut stale = Vec::new();
     let mut rollout = serde_json::to_string_pretty(&alfred_prep::eval::rollout::json_schema())?;
     rollout.push('\n');
-    let files = alfred_prep::schema::schema_files()
-        .into_iter()
-        .chain([("rollout.schema.json".to_string(), rollout)]);
+    let mut agent = serde_json::to_string_pretty(&alfred_prep::stages::navigate::agent_schema())?;
+    agent.push('\n');
+    let files = alfred_prep::schema::schema_files().into_iter().chain([
+        ("rollout.schema.json".to_string(), rollout),
+        ("agent.schema.json".to_string(), agent),
+    ]);
     for (name, text) in files {
         let path = args.out.join(&name);
         if args.check {

@@ -30,6 +30,8 @@ pub struct Acc {
     goal_expert: u64,
     /// Subgoal units of every type: (n, successes, sum spl x expert, sum expert).
     pub by_subgoal: BTreeMap<String, (u64, u64, f64, u64)>,
+    /// Every step's goal-angle error of the agents' `goal_pred`, degrees.
+    pub goal_errs: Vec<f64>,
 }
 
 fn ratio(a: f64, b: f64) -> Value {
@@ -50,6 +52,7 @@ impl Acc {
                 self.exact_sum += u64::from(u.exact == Some(true));
             }
             "subgoal" => {
+                self.goal_errs.extend_from_slice(&u.goal_errs);
                 let s = u64::from(u.success == Some(true));
                 let e = u.expert_pl.unwrap_or(0).max(0) as u64;
                 let w = u.spl.unwrap_or(0.0) * e as f64;
@@ -100,7 +103,7 @@ impl Acc {
                 (k.clone(), json!({"n": n, "sr": ratio(*s as f64, *n as f64), "plw_sr": ratio(*w, *e as f64)}))
             })
             .collect();
-        json!({
+        let mut m = json!({
             "action_f1": ratio(self.f1_sum, self.tf_n as f64),
             "exact_match": ratio(self.exact_sum as f64, self.tf_n as f64),
             "nav_sr": ratio(self.nav_success as f64, self.nav_n as f64),
@@ -111,7 +114,22 @@ impl Acc {
             "plw_gc": ratio(self.goal_gc_spl_w, self.goal_expert as f64),
             "n": {"teacher_forced": self.tf_n, "nav_subgoal": self.nav_n, "goal": self.goal_n},
             "by_subgoal_type": subgoals,
-        })
+        });
+        if let Some((median, mean)) = self.goal_error() {
+            m["goal_err_median_deg"] = json!(median);
+            m["goal_err_mean_deg"] = json!(mean);
+            m["n"]["goal_pred_steps"] = json!(self.goal_errs.len());
+        }
+        m
+    }
+
+    /// The median and mean goal-angle error over every step, if any.
+    pub fn goal_error(&self) -> Option<(f64, f64)> {
+        if self.goal_errs.is_empty() {
+            return None;
+        }
+        let mean = self.goal_errs.iter().sum::<f64>() / self.goal_errs.len() as f64;
+        Some((super::score::median(&self.goal_errs), mean))
     }
 }
 
@@ -268,6 +286,31 @@ pub fn metrics_markdown(sets: &[(String, SetAcc)]) -> String {
         md += "\n`–` columns: ";
         md += &notes.join(" ");
         md += "\n";
+    }
+    if sets
+        .iter()
+        .any(|(_, s)| s.overall.values().any(|a| a.goal_error().is_some()))
+    {
+        md += "\n## Goal-angle error of the agents' estimates\n\nDegrees, |estimated - true goal angle| at every step the agent answered, over the poses it visited (`goal_pred` of `navigate`).\n\n";
+        let mut header = vec!["Rollouts".to_string()];
+        for sp in &splits {
+            header.push(format!("median ({})", short(sp)));
+            header.push(format!("mean ({})", short(sp)));
+        }
+        md += &format!(
+            "| {} |\n|{}|\n",
+            header.join(" | "),
+            vec!["---"; header.len()].join("|")
+        );
+        for (name, s) in sets {
+            let mut row = vec![name.clone()];
+            for sp in &splits {
+                let e = s.overall.get(sp).and_then(Acc::goal_error);
+                row.push(e.map_or("–".into(), |(m, _)| format!("{m:.1}")));
+                row.push(e.map_or("–".into(), |(_, m)| format!("{m:.1}")));
+            }
+            md += &format!("| {} |\n", row.join(" | "));
+        }
     }
     md += "\n## Per task type\n\n| Rollouts | Split | Task type | Action F1 | Nav SR | SR | GC | PLW-SR | PLW-GC |\n|---|---|---|---|---|---|---|---|---|\n";
     for (name, s) in sets {

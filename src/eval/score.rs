@@ -138,6 +138,44 @@ pub fn fill_nav(row: &mut UnitScore, expert: u32, o: &NavOutcome) {
     row.spl = Some(spl(o.success, expert, o.pl));
 }
 
+/// The agent's goal-angle errors (contract §5, closed loop): at each pose
+/// it visited for which it gave `goal_pred[t]`, |wrap(atan2(sin, cos) -
+/// rel_t)| in degrees against the true goal angle towards `goal` (the
+/// subgoal's end pose); the unit's median goes to `goal_err_deg`.
+pub fn fill_goal_error(
+    row: &mut UnitScore,
+    goal_pred: &[Option<[f64; 2]>],
+    visited: &[crate::geometry::Pose],
+    goal: &crate::geometry::Pose,
+) {
+    let errs: Vec<f64> = goal_pred
+        .iter()
+        .zip(visited)
+        .filter_map(|(p, pose)| {
+            let [s, c] = (*p)?;
+            let truth = crate::replay::goal_angle(pose, goal).rel_deg;
+            Some(crate::geometry::wrap_deg(s.atan2(c).to_degrees() - truth).abs())
+        })
+        .collect();
+    if !errs.is_empty() {
+        row.goal_err_deg = Some(median(&errs));
+    }
+    row.goal_errs = errs;
+}
+
+/// The median of a non-empty list (the mean of the middle two for an even
+/// count).
+pub fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let n = s.len();
+    if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        (s[n / 2 - 1] + s[n / 2]) / 2.0
+    }
+}
+
 /// Scores a non-navigation subgoal unit from its stored `success`.
 pub fn score_other_subgoal(row: &mut UnitScore, ep: &Episode, r: &Rollout, k: usize) {
     let expert = expert_pl(ep, k);

@@ -270,9 +270,10 @@ impl<'w> Walker<'w> {
     }
 }
 
-/// Replays a unit's actions from `start` on the walkable grid ([`Walker`]).
-/// With no actions, only the episode's first subgoal is scored, at its
-/// start pose.
+/// Replays a unit's actions from `start` on the walkable grid ([`Walker`]):
+/// the outcome and the poses visited (entry t before action t, the last
+/// where the unit ended). With no actions, only the episode's first
+/// subgoal is scored, at its start pose.
 pub fn replay_nav_unit(
     start: Pose,
     actions: &[Action],
@@ -280,14 +281,17 @@ pub fn replay_nav_unit(
     walkable: &HashSet<(i32, i32)>,
     field: &mut DistanceField,
     goal: &GridGoal,
-) -> NavOutcome {
+) -> (NavOutcome, Vec<Pose>) {
     let mut w = Walker::new(start, walkable, *goal);
+    let mut poses = vec![start];
     for &a in actions {
-        if let Some(end) = w.act(a, field).end {
-            return end;
+        let step = w.act(a, field);
+        poses.push(w.pose);
+        if let Some(end) = step.end {
+            return (end, poses);
         }
     }
-    w.stop(first_subgoal, field)
+    (w.stop(first_subgoal, field), poses)
 }
 
 /// The walkable grid of one floor plan: `layout.npy`, plus every cell an
@@ -439,7 +443,7 @@ mod tests {
         let start = pose(0, 0, 90, 30);
         let run = |actions: &[Action], first: bool| {
             let mut f = DistanceField::new(&l, (4, 0, 1));
-            replay_nav_unit(start, actions, first, &walk, &mut f, &goal)
+            replay_nav_unit(start, actions, first, &walk, &mut f, &goal).0
         };
         // Two moves leave two actions: success at step 2.
         assert_eq!(
@@ -475,13 +479,13 @@ mod tests {
         // Immediate stop: scored at the start only for the first subgoal.
         let near = pose(3, 0, 90, 30);
         let mut f = DistanceField::new(&l, (4, 0, 1));
-        assert!(replay_nav_unit(near, &[], true, &walk, &mut f, &goal).success);
-        assert_eq!(replay_nav_unit(near, &[], true, &walk, &mut f, &goal).pl, 1);
-        assert!(!replay_nav_unit(near, &[], false, &walk, &mut f, &goal).success);
+        assert!(replay_nav_unit(near, &[], true, &walk, &mut f, &goal).0.success);
+        assert_eq!(replay_nav_unit(near, &[], true, &walk, &mut f, &goal).0.pl, 1);
+        assert!(!replay_nav_unit(near, &[], false, &walk, &mut f, &goal).0.success);
         // A look beyond 60 fails and leaves the horizon.
         let low = pose(2, 0, 90, 60);
         let mut f = DistanceField::new(&l, (4, 0, 1));
-        let o = replay_nav_unit(
+        let (o, poses) = replay_nav_unit(
             low,
             &[LookDown],
             false,
@@ -492,6 +496,8 @@ mod tests {
                 ..goal
             },
         );
+        // The failed look keeps the pose: the walk stood at `low` twice.
+        assert_eq!(poses, vec![low, low]);
         assert_eq!(
             o,
             NavOutcome {

@@ -23,7 +23,7 @@ use crate::pipeline::index::index_episodes;
 use crate::pipeline::StageError;
 use crate::pipeline::report::{RejectedInput, RunReport};
 use crate::pipeline::stage::{Outcome, StageConfig, StageCtx};
-use crate::replay::{replay, subgoal_spans};
+use crate::replay::{goal_poses, replay, subgoal_spans};
 use crate::schema;
 
 /// A validated `eval` configuration.
@@ -386,7 +386,7 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
                     let (poses, last) = replay(ep);
                     let (start_t, _) = subgoal_spans(ep)[k];
                     let start_pose = poses.get(start_t).copied().unwrap_or(last);
-                    let o = replay_nav_unit(
+                    let (o, visited) = replay_nav_unit(
                         start_pose,
                         &r.actions,
                         k == 0,
@@ -395,6 +395,10 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
                         &job.goal,
                     );
                     score::fill_nav(&mut rows[job.row], score::expert_pl(ep, k), &o);
+                    if !r.goal_pred.is_empty() {
+                        let goal_pose = goal_poses(ep, &poses, last)[k];
+                        score::fill_goal_error(&mut rows[job.row], &r.goal_pred, &visited, &goal_pose);
+                    }
                 }
             }
             None => {

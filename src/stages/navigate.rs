@@ -687,3 +687,84 @@ pub fn run(cfg: &NavigateConfig, ctx: &StageCtx) -> Result<NavigateSummary, Stag
         seconds: start.elapsed().as_secs_f64(),
     })
 }
+
+/// The JSON Schema of the agent protocol (`schemas/agent.schema.json`):
+/// the three messages to the agent and its reply.
+pub fn agent_schema() -> Value {
+    let actions: Vec<&str> = [
+        Action::MoveAhead,
+        Action::RotateLeft,
+        Action::RotateRight,
+        Action::LookUp,
+        Action::LookDown,
+    ]
+    .iter()
+    .map(|a| a.name())
+    .chain([STOP])
+    .collect();
+    let nullable_string = json!({"type": ["string", "null"]});
+    json!({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "$id": "alfred-prep/agent.schema.json",
+        "title": "alfred-prep navigate: the external agent protocol (one JSON object per line)",
+        "description": "alfred-prep writes start, observe and end messages to the agent's stdin; the agent answers every observe (and only those) with one reply line on stdout. An agent that exits, does not answer within --agent-timeout, or writes a line that is not a reply ends the run with exit 1. Any other ALFRED action name is accepted and counts as a failed action (interactions fail during navigation).",
+        "$defs": {
+            "start": {
+                "type": "object",
+                "description": "to the agent at the start of a unit (no reply)",
+                "required": ["type", "split", "task_id", "repeat_idx", "subgoal_idx", "instruction", "next_instruction", "task_desc"],
+                "properties": {
+                    "type": {"const": "start"},
+                    "split": {"type": "string"},
+                    "task_id": {"type": "string"},
+                    "repeat_idx": {"type": "integer", "minimum": 0},
+                    "subgoal_idx": {"type": "integer", "minimum": 0},
+                    "instruction": {"type": "string", "description": "L_k, this subgoal's instruction"},
+                    "next_instruction": nullable_string.clone(),
+                    "task_desc": {"type": "string"}
+                }
+            },
+            "observe": {
+                "type": "object",
+                "description": "to the agent at every step t: the panorama at its pose as spatial tokens, exactly as the examples table holds them",
+                "required": ["type", "t", "horizon", "last_action", "last_action_ok", "token_vec", "token_class_id", "token_view"],
+                "properties": {
+                    "type": {"const": "observe"},
+                    "t": {"type": "integer", "minimum": 0},
+                    "horizon": {"type": "integer"},
+                    "last_action": nullable_string,
+                    "last_action_ok": {"type": ["boolean", "null"]},
+                    "token_vec": {"type": "array", "items": {"type": "array", "items": {"type": "number"}, "minItems": 5, "maxItems": 5},
+                        "description": "[sin theta, cos theta, sin phi, w, h] per token"},
+                    "token_class_id": {"type": "array", "items": {"type": "integer"}, "description": "ids in src/scene/classes.json (position + 1; 0 = outside it)"},
+                    "token_view": {"type": "array", "items": {"type": "integer", "minimum": 0, "maximum": 7}},
+                    "goal": {"type": "object", "description": "only with --reveal-goal: the true goal angle and distance",
+                        "required": ["sin", "cos", "dist"],
+                        "properties": {"sin": {"type": "number"}, "cos": {"type": "number"}, "dist": {"type": "number"}}}
+                }
+            },
+            "end": {
+                "type": "object",
+                "description": "to the agent at the end of a unit (no reply)",
+                "required": ["type", "success"],
+                "properties": {"type": {"const": "end"}, "success": {"type": "boolean"}}
+            },
+            "reply": {
+                "type": "object",
+                "description": "the agent's answer to one observe",
+                "required": ["action"],
+                "properties": {
+                    "action": {"type": "string", "examples": actions},
+                    "goal_pred": {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2,
+                        "description": "the agent's [sin, cos] of the goal angle for this observation; eval reports its error"}
+                }
+            }
+        },
+        "oneOf": [
+            {"$ref": "#/$defs/start"},
+            {"$ref": "#/$defs/observe"},
+            {"$ref": "#/$defs/end"},
+            {"$ref": "#/$defs/reply"}
+        ]
+    })
+}
