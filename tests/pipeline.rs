@@ -103,7 +103,7 @@ fn fixture_pipeline_runs_end_to_end_and_skips_what_is_up_to_date() {
     );
     assert!(md.contains("need goal-mode rollouts"), "{md}");
     let st = statuses(&table);
-    assert_eq!(st.len(), 6, "{table}");
+    assert_eq!(st.len(), 7, "{table}");
     assert!(st.values().all(|s| s == "ran"), "{table}");
     assert!(table.contains("metrics.md"), "{table}");
     assert!(table.contains("open in Foxglove"), "{table}");
@@ -553,7 +553,7 @@ fn a_changed_read_limit_reruns_every_stage_that_reads_episodes() {
 
     let (code, table, err) = run(&["run", "-q", p, "--set", &set, "--max-file-mb", "1"]);
     let st = statuses(&table);
-    assert_eq!(st.len(), 6, "{table}");
+    assert_eq!(st.len(), 7, "{table}");
     for (stage, status) in &st {
         assert_ne!(status, "up to date", "{stage} after --max-file-mb 1:\n{table}");
     }

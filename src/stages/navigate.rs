@@ -264,10 +264,14 @@ impl AgentProcess {
     }
 
     fn exited(&mut self) -> String {
-        match self.child.try_wait() {
-            Ok(Some(status)) => format!("exited ({status})"),
-            _ => "closed its stdout".into(),
+        // Its stdout closed: give the process a moment to be reaped.
+        for _ in 0..100 {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                return format!("exited ({status})");
+            }
+            std::thread::sleep(Duration::from_millis(10));
         }
+        "closed its stdout".into()
     }
 
     fn send(&mut self, msg: &Value) -> Result<(), String> {
