@@ -120,3 +120,99 @@ pub fn metrics_png(sets: &[(String, SetAcc)]) -> Vec<u8> {
     }
     crate::io::draw::png_bytes(&img)
 }
+
+/// The angle noise of a set named like a `navigate` follower
+/// (`follow-goal` is 0, `follow-goal:noise=30[,seed=S]` is 30).
+pub fn follower_noise(name: &str) -> Option<f64> {
+    let rest = name.strip_prefix("follow-goal")?;
+    if rest.is_empty() {
+        return Some(0.0);
+    }
+    let params = rest.strip_prefix(':')?;
+    params
+        .split(',')
+        .find_map(|kv| kv.strip_prefix("noise="))
+        .and_then(|v| v.parse().ok())
+        .or(Some(0.0))
+}
+
+/// `nav_sr_vs_noise.png`: navigation SR of the follower sets against their
+/// angle noise, one line per split: how good a localizer must be. `None`
+/// when fewer than two sets are followers.
+pub fn noise_png(sets: &[(String, SetAcc)]) -> Option<Vec<u8>> {
+    let mut points: Vec<(f64, &SetAcc)> = sets
+        .iter()
+        .filter_map(|(n, s)| Some((follower_noise(n)?, s)))
+        .collect();
+    if points.len() < 2 {
+        return None;
+    }
+    points.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let max_noise = points.last().map_or(1.0, |p| p.0).max(1.0);
+    let mut img = RgbImage::from_pixel(W, H, Rgb([255, 255, 255]));
+    let (left, right, top, bottom) = (50i64, W as i64 - 30, 40i64, 400i64);
+    let (plot_w, plot_h) = (right - left, bottom - top);
+    text(
+        &mut img,
+        left,
+        12,
+        "NAV SR (%) OF THE FOLLOW-GOAL ORACLE AGAINST ITS ANGLE NOISE (DEGREES)",
+        2,
+        [0, 0, 0],
+    );
+    for k in 0..=5 {
+        let y = bottom - plot_h * k / 5;
+        rect(&mut img, left, y, plot_w, 1, [220, 220, 220]);
+        text(&mut img, 10, y - 3, &format!("{}", k * 20), 1, [90, 90, 90]);
+    }
+    for (noise, _) in &points {
+        let x = left + (noise / max_noise * plot_w as f64).round() as i64;
+        text(&mut img, x - 6, bottom + 8, &format!("{noise:.0}"), 1, [0, 0, 0]);
+    }
+    let mut splits: Vec<&String> = points.iter().flat_map(|(_, s)| s.overall.keys()).collect();
+    splits.sort();
+    splits.dedup();
+    for (i, split) in splits.iter().enumerate() {
+        let color = PALETTE[(2 * i) % PALETTE.len()];
+        let xy: Vec<(i64, i64)> = points
+            .iter()
+            .filter_map(|(noise, s)| {
+                let v = s.overall.get(*split)?.metrics()["nav_sr"].as_f64()?;
+                let x = left + (noise / max_noise * plot_w as f64).round() as i64;
+                let y = bottom - (v.clamp(0.0, 1.0) * plot_h as f64).round() as i64;
+                Some((x, y))
+            })
+            .collect();
+        for w in xy.windows(2) {
+            let ((x0, y0), (x1, y1)) = (w[0], w[1]);
+            let n = (x1 - x0).abs().max((y1 - y0).abs()).max(1);
+            for k in 0..=n {
+                let x = x0 + (x1 - x0) * k / n;
+                let y = y0 + (y1 - y0) * k / n;
+                rect(&mut img, x - 1, y - 1, 3, 3, color);
+            }
+        }
+        for (x, y) in &xy {
+            rect(&mut img, x - 4, y - 4, 9, 9, color);
+        }
+        let ly = bottom + 26 + 14 * i as i64;
+        rect(&mut img, left, ly, 10, 8, color);
+        text(&mut img, left + 14, ly, split, 1, [0, 0, 0]);
+    }
+    Some(crate::io::draw::png_bytes(&img))
+}
+
+#[cfg(test)]
+mod noise_tests {
+    use super::*;
+
+    #[test]
+    fn follower_names_give_their_noise() {
+        assert_eq!(follower_noise("follow-goal"), Some(0.0));
+        assert_eq!(follower_noise("follow-goal:noise=30"), Some(30.0));
+        assert_eq!(follower_noise("follow-goal:noise=15,seed=2"), Some(15.0));
+        assert_eq!(follower_noise("expert"), None);
+        assert_eq!(follower_noise("follow-goalx"), None);
+        assert!(noise_png(&[]).is_none());
+    }
+}

@@ -250,6 +250,17 @@ fn cell(v: &Value) -> String {
         .unwrap_or_else(|| "–".into())
 }
 
+/// The paper's navigation figures beside closed-loop sets: they come from
+/// AI2-THOR, every row above from this proxy world.
+const PAPER_ROWS: &str = "\n## The paper's figures, for comparison\n\n\
+Every row above is measured here, on the proxy world (boxes, no simulator). The rows below \
+are the paper's (Storks et al., \"Are We There Yet? Learning to Localize in Embodied \
+Instruction Following\", 2021, Table 1), measured in AI2-THOR 2.1.0, navigation subgoal SR \
+in %:\n\n\
+| Model (paper, AI2-THOR) | Nav SR (seen) | Nav SR (unseen) |\n|---|---|---|\n\
+| seq2seq with the oracle goal angle d_t | 67.8 | 35.4 |\n\
+| seq2seq | 31.0 | 27.5 |\n";
+
 /// `metrics.md`: the paper's Table 1 layout, then per task type and per
 /// subgoal type.
 pub fn metrics_markdown(sets: &[(String, SetAcc)]) -> String {
@@ -311,6 +322,12 @@ pub fn metrics_markdown(sets: &[(String, SetAcc)]) -> String {
             }
             md += &format!("| {} |\n", row.join(" | "));
         }
+    }
+    if sets
+        .iter()
+        .any(|(n, s)| super::chart::follower_noise(n).is_some() || s.overall.values().any(|a| a.goal_error().is_some()))
+    {
+        md += PAPER_ROWS;
     }
     md += "\n## Per task type\n\n| Rollouts | Split | Task type | Action F1 | Nav SR | SR | GC | PLW-SR | PLW-GC |\n|---|---|---|---|---|---|---|---|---|\n";
     for (name, s) in sets {

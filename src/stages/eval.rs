@@ -59,6 +59,10 @@ impl StageConfig for EvalConfig {
         ("metrics.json", "metrics (JSON)"),
         ("metrics.md", "metrics table (Markdown)"),
         ("metrics.png", "metrics chart"),
+        (
+            "nav_sr_vs_noise.png",
+            "navigation SR against the follower's angle noise",
+        ),
     ];
 
     fn inputs(&self) -> Vec<(&'static str, &Path)> {
@@ -73,6 +77,15 @@ impl StageConfig for EvalConfig {
         );
         v.extend(self.grid.as_deref().map(|p| ("--grid", p)));
         v
+    }
+    fn writes(&self, output: &str) -> bool {
+        output != "nav_sr_vs_noise.png"
+            || self
+                .rollouts
+                .iter()
+                .filter(|(n, _)| crate::eval::chart::follower_noise(n).is_some())
+                .count()
+                >= 2
     }
     fn out(&self) -> &Path {
         &self.out
@@ -435,6 +448,9 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
     files.push(("metrics.json", text.into_bytes()));
     files.push(("metrics.md", metrics_markdown(&sets).into_bytes()));
     files.push(("metrics.png", crate::eval::chart::metrics_png(&sets)));
+    if let Some(png) = crate::eval::chart::noise_png(&sets) {
+        files.push(("nav_sr_vs_noise.png", png));
+    }
     let mut outputs = Vec::new();
     for (name, bytes) in &files {
         let p = staging.table_dir(name);
