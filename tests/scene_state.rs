@@ -156,7 +156,7 @@ fn the_slices_replace_the_apple_after_the_slice() {
     let Parsed::Episode(ep) = parse_full(&bytes).unwrap() else {
         panic!("an episode with a plan")
     };
-    let plans = FloorPlans::new(&root().join("fixtures/layouts"));
+    let plans = FloorPlans::new(&root().join("fixtures/layouts"), 64 << 20);
     let fp = plans.get(&ep.floor_plan);
     let (layout, receptacles) = fp.as_ref().as_ref().unwrap();
     let sizes = SizeTable::embedded();

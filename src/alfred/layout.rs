@@ -124,7 +124,7 @@ impl Layout {
     }
 
     /// Loads `<dir>/<floor_plan>-layout.npy`.
-    pub fn load(dir: &Path, floor_plan: &str) -> Result<Layout, LayoutError> {
+    pub fn load(dir: &Path, floor_plan: &str, cap: u64) -> Result<Layout, LayoutError> {
         let path = dir.join(format!(
             "{}-layout.npy",
             crate::io::sanitize_file_name(floor_plan)
@@ -133,8 +133,9 @@ impl Layout {
             path: path.clone(),
             message,
         };
-        let bytes = std::fs::read(&path).map_err(|e| err(e.to_string()))?;
-        let points = parse_npy_xz(&bytes).map_err(err)?;
+        let points = crate::alfred::source::with_file_bytes(&path, cap, parse_npy_xz)
+            .map_err(|e| err(e.to_string()))?
+            .map_err(err)?;
         Layout::from_points(&points).map_err(|e| err(e.to_string()))
     }
 }
@@ -187,9 +188,13 @@ mod tests {
     #[test]
     fn loads_the_fixture_layouts() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/layouts");
-        let l = Layout::load(&dir, "FloorPlan8").unwrap();
+        let l = Layout::load(&dir, "FloorPlan8", 1 << 20).unwrap();
         assert_eq!(l.cells.len(), 172);
-        assert!(Layout::load(&dir, "FloorPlan999")
+        assert!(Layout::load(&dir, "FloorPlan8", 100)
+            .unwrap_err()
+            .to_string()
+            .contains("cap"));
+        assert!(Layout::load(&dir, "FloorPlan999", 1 << 20)
             .unwrap_err()
             .to_string()
             .contains("FloorPlan999-layout.npy"));

@@ -27,6 +27,10 @@ pub enum SourceError {
         /// The cause.
         source: std::io::Error,
     },
+    /// `--splits` was given but names no split (`--splits ""`): reading
+    /// nothing would replace the tables with empty ones.
+    #[error("--splits names no split: give one or more of {}, or leave --splits out for every split present", SPLITS.join(", "))]
+    NoSplitGiven,
     /// A split asked for is not in the data root.
     #[error("split '{split}' not found under {root} (present: {present})")]
     MissingSplit {
@@ -96,6 +100,19 @@ pub fn present_splits(root: &Path) -> Result<Vec<String>, SourceError> {
         .filter(|n| SPLITS.contains(&n.as_str()))
         .cloned()
         .collect();
+    let others: Vec<&str> = names
+        .iter()
+        .map(String::as_str)
+        .filter(|n| !SPLITS.contains(n))
+        .collect();
+    if !splits.is_empty() && !others.is_empty() {
+        eprintln!(
+            "alfred-prep: {}: not read (not ALFRED split folders: {}): {}",
+            root.display(),
+            SPLITS.join(", "),
+            others.join(", ")
+        );
+    }
     if splits.is_empty() {
         let looks_like_split = names
             .iter()
@@ -135,6 +152,9 @@ pub fn list_episodes(
     root: &Path,
     splits: Option<&[String]>,
 ) -> Result<Vec<EpisodeRef>, SourceError> {
+    if splits.is_some_and(<[String]>::is_empty) {
+        return Err(SourceError::NoSplitGiven);
+    }
     let present = present_splits(root)?;
     let mut wanted: Vec<String> = match splits {
         Some(s) => {

@@ -72,7 +72,18 @@ impl StageArgs for EvalArgs {
                 });
                 (name, p.clone())
             })
-            .collect();
+            .collect::<Vec<(String, PathBuf)>>();
+        for (i, (n, p)) in rollouts.iter().enumerate() {
+            if let Some((_, q)) = rollouts[..i].iter().find(|(m, _)| m == n) {
+                anyhow::bail!(
+                    "--rollouts {} and {} would both be named {n} (their file stem): \
+                     give each set its own --name (rows of per_unit.parquet and metrics.json \
+                     are keyed by it)",
+                    q.display(),
+                    p.display()
+                );
+            }
+        }
         let cfg = EvalConfig {
             data: a.scene.data().clone(),
             layouts: a.scene.layouts,

@@ -89,7 +89,10 @@ impl StageArgs for NavigateArgs {
 
     fn into_stage(self, settings: super::Settings) -> anyhow::Result<(Box<dyn Stage>, StageCtx)> {
         let a = self;
-        let sizes = SizeTable::load(a.sizes.as_deref())?;
+        let sizes = SizeTable::load(
+            a.sizes.as_deref(),
+            alfred_prep::alfred::source::cap_bytes(settings.max_file_mb),
+        )?;
         let (actor, agent_files) = match a.agent {
             Some(cmd) if cmd.trim().is_empty() => anyhow::bail!("--agent is empty"),
             Some(cmd) => {

@@ -110,7 +110,10 @@ impl StageArgs for PanoramasArgs {
         let a = self;
         let ctx = a.workers.ctx(a.sharding.shard);
         // Checked now, so a bad table is an error before anything runs.
-        let sizes = SizeTable::load(a.sizes.as_deref())?;
+        let sizes = SizeTable::load(
+            a.sizes.as_deref(),
+            alfred_prep::alfred::source::cap_bytes(settings.max_file_mb),
+        )?;
         let cfg = PanoramasConfig {
             source: a.selection.source(a.scene.data().clone(), settings),
             layouts: a.scene.layouts,

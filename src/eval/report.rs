@@ -261,6 +261,14 @@ in %:\n\n\
 | seq2seq with the oracle goal angle d_t | 67.8 | 35.4 |\n\
 | seq2seq | 31.0 | 27.5 |\n";
 
+/// A rollout set's name as a Markdown table cell: `|` escaped, line breaks
+/// as spaces (a `--name` is free text).
+fn md_cell(name: &str) -> String {
+    name.replace('\\', "\\\\")
+        .replace('|', "\\|")
+        .replace(['\n', '\r'], " ")
+}
+
 /// `metrics.md`: the paper's Table 1 layout, then per task type and per
 /// subgoal type.
 pub fn metrics_markdown(sets: &[(String, SetAcc)]) -> String {
@@ -279,6 +287,7 @@ pub fn metrics_markdown(sets: &[(String, SetAcc)]) -> String {
         vec!["---"; header.len()].join("|")
     );
     for (name, s) in sets {
+        let name = &md_cell(name);
         let mut row = vec![name.clone()];
         for (key, _) in MAIN {
             for sp in &splits {
@@ -314,6 +323,7 @@ pub fn metrics_markdown(sets: &[(String, SetAcc)]) -> String {
             vec!["---"; header.len()].join("|")
         );
         for (name, s) in sets {
+        let name = &md_cell(name);
             let mut row = vec![name.clone()];
             for sp in &splits {
                 let e = s.overall.get(sp).and_then(Acc::goal_error);
@@ -331,6 +341,7 @@ pub fn metrics_markdown(sets: &[(String, SetAcc)]) -> String {
     }
     md += "\n## Per task type\n\n| Rollouts | Split | Task type | Action F1 | Nav SR | SR | GC | PLW-SR | PLW-GC |\n|---|---|---|---|---|---|---|---|---|\n";
     for (name, s) in sets {
+        let name = &md_cell(name);
         for (split, tasks) in &s.by_task {
             for (task, a) in tasks {
                 let m = a.metrics();
@@ -348,6 +359,7 @@ pub fn metrics_markdown(sets: &[(String, SetAcc)]) -> String {
     }
     md += "\n## Per subgoal type (subgoal mode)\n\n| Rollouts | Split | Subgoal type | Units | SR | PLW-SR |\n|---|---|---|---|---|---|\n";
     for (name, s) in sets {
+        let name = &md_cell(name);
         for (split, a) in &s.overall {
             for (t, (n, succ, w, e)) in &a.by_subgoal {
                 let sr = if *n > 0 {
@@ -370,6 +382,7 @@ pub fn metrics_markdown(sets: &[(String, SetAcc)]) -> String {
     }
     md += "\n## Left out\n\n| Rollouts | Rejected lines | Skipped units |\n|---|---|---|\n";
     for (name, s) in sets {
+        let name = &md_cell(name);
         let skipped: Vec<String> = s.skipped.iter().map(|(k, v)| format!("{k} {v}")).collect();
         md += &format!(
             "| {name} | {} | {} |\n",

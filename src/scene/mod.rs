@@ -72,7 +72,7 @@ pub fn class_of(id: &str) -> String {
 }
 
 /// Receptacle object ids of a floor plan (`FloorPlanN-openable.json` keys).
-pub fn load_openable(dir: &Path, floor_plan: &str) -> Result<Vec<String>, LayoutError> {
+pub fn load_openable(dir: &Path, floor_plan: &str, cap: u64) -> Result<Vec<String>, LayoutError> {
     let path = dir.join(format!(
         "{}-openable.json",
         crate::io::sanitize_file_name(floor_plan)
@@ -81,9 +81,10 @@ pub fn load_openable(dir: &Path, floor_plan: &str) -> Result<Vec<String>, Layout
         path: path.clone(),
         message,
     };
-    let text = std::fs::read_to_string(&path).map_err(|e| err(e.to_string()))?;
     let v: BTreeMap<String, serde_json::Value> =
-        serde_json::from_str(&text).map_err(|e| err(e.to_string()))?;
+        crate::alfred::source::with_file_bytes(&path, cap, |b| serde_json::from_slice(b))
+            .map_err(|e| err(e.to_string()))?
+            .map_err(|e| err(e.to_string()))?;
     Ok(v.into_keys().collect())
 }
 
@@ -328,16 +329,19 @@ pub type FloorPlanData = (Layout, Vec<String>);
 /// Floor plans loaded on first use and shared between worker threads.
 pub struct FloorPlans {
     dir: std::path::PathBuf,
+    cap: u64,
     cache: std::sync::Mutex<
         std::collections::HashMap<String, std::sync::Arc<Result<FloorPlanData, LayoutError>>>,
     >,
 }
 
 impl FloorPlans {
-    /// A cache over a layouts folder.
-    pub fn new(dir: &Path) -> Self {
+    /// A cache over a layouts folder whose files are read up to `cap`
+    /// bytes each.
+    pub fn new(dir: &Path, cap: u64) -> Self {
         FloorPlans {
             dir: dir.to_path_buf(),
+            cap,
             cache: Default::default(),
         }
     }
@@ -347,8 +351,8 @@ impl FloorPlans {
         if let Some(v) = self.cache.lock().expect("cache lock").get(floor_plan) {
             return v.clone();
         }
-        let loaded = Layout::load(&self.dir, floor_plan)
-            .and_then(|l| load_openable(&self.dir, floor_plan).map(|o| (l, o)));
+        let loaded = Layout::load(&self.dir, floor_plan, self.cap)
+            .and_then(|l| load_openable(&self.dir, floor_plan, self.cap).map(|o| (l, o)));
         let v = std::sync::Arc::new(loaded);
         self.cache
             .lock()

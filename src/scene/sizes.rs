@@ -62,7 +62,7 @@ pub enum SizeFileError {
         /// The file.
         path: std::path::PathBuf,
         /// Why.
-        source: std::io::Error,
+        source: crate::alfred::source::ReadError,
     },
     /// It is not a valid size table.
     #[error("{}: {source}", path.display())]
@@ -75,12 +75,16 @@ pub enum SizeFileError {
 }
 
 impl SizeTable {
-    /// The table in `file` (checked), or the committed one for `None`.
-    pub fn load(file: Option<&std::path::Path>) -> Result<SizeTable, SizeFileError> {
+    /// The table in `file` (checked, read up to `cap` bytes), or the
+    /// committed one for `None`.
+    pub fn load(file: Option<&std::path::Path>, cap: u64) -> Result<SizeTable, SizeFileError> {
         let Some(path) = file else {
             return Ok(SizeTable::embedded());
         };
-        let text = std::fs::read_to_string(path).map_err(|source| SizeFileError::Read {
+        let text = crate::alfred::source::with_file_bytes(path, cap, |b| {
+            String::from_utf8_lossy(b).into_owned()
+        })
+        .map_err(|source| SizeFileError::Read {
             path: path.to_path_buf(),
             source,
         })?;

@@ -148,7 +148,7 @@ pub fn run(
         STATE_PASSES
     );
     let mut table = fit(samples, 3, source);
-    let plans = FloorPlans::new(&cfg.layouts);
+    let plans = FloorPlans::new(&cfg.layouts, crate::alfred::source::cap_bytes(cfg.max_file_mb));
     let fidelity =
         |all: &[EpisodeRef], table: &SizeTable, on: &Episodes, report: &mut RunReport| {
             over_scenes(on, all, ctx, report, &plans, table, |ep, scene| {

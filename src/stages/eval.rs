@@ -225,13 +225,23 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
     for (name, file) in &cfg.rollouts {
         let set_idx = sets.len();
         sets.push((name.clone(), SetAcc::default()));
-        let size = std::fs::metadata(file)
-            .map_err(|e| IoError::file(file, e))?
-            .len();
+        // A regular file only: a FIFO, a device (`/dev/zero`) or a socket
+        // could be read forever.
+        let (f, _) = crate::alfred::source::open_regular(file, u64::MAX)
+            .map_err(|e| IoError::file(file, std::io::Error::other(e.to_string())))?;
+        let size = f.metadata().map_err(|e| IoError::file(file, e))?.len();
         // A leaderboard file is one JSON document; rollouts are lines, each
         // read on its own (capped: a huge or broken line costs only itself).
+        let mut f = Some(f);
         let whole = if size <= cap {
-            Some(std::fs::read(file).map_err(|e| IoError::file(file, e))?)
+            use std::io::Read;
+            let mut b = Vec::new();
+            f.take()
+                .expect("the file is open")
+                .take(cap + 1)
+                .read_to_end(&mut b)
+                .map_err(|e| IoError::file(file, e))?;
+            Some(b)
         } else {
             None
         };
@@ -267,10 +277,10 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
         let mut seen = HashSet::new();
         let lines = match whole {
             Some(b) => read_lines(std::io::Cursor::new(b), cap),
-            None => {
-                let f = std::fs::File::open(file).map_err(|e| IoError::file(file, e))?;
-                read_lines(std::io::BufReader::new(f), cap)
-            }
+            None => read_lines(
+                std::io::BufReader::new(f.take().expect("the file is open")),
+                cap,
+            ),
         }
         .map_err(|e| IoError::file(file, e))?;
         for (i, line) in lines.into_iter().enumerate() {
@@ -377,7 +387,7 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
         let entry =
             layouts
                 .entry(fp.clone())
-                .or_insert_with(|| match Layout::load(&cfg.layouts, &fp) {
+                .or_insert_with(|| match Layout::load(&cfg.layouts, &fp, cap) {
                     Ok(l) => {
                         let extra = index.expert_cells.get(&fp).into_iter().flatten().copied();
                         let grid = extra_cells.get(&fp).into_iter().flatten().copied();

@@ -165,7 +165,7 @@ pub struct NavigateSummary {
 
 /// Why the closed loop stopped: the agent failed the protocol.
 #[derive(Debug, thiserror::Error)]
-#[error("navigate: the agent {what} in unit {unit}{}{}", line.as_ref().map(|l| format!("\n  its line: {l}")).unwrap_or_default(), if stderr.is_empty() { String::new() } else { format!("\n  its last stderr lines:\n{stderr}") })]
+#[error("the agent {what} in unit {unit}{}{}", line.as_ref().map(|l| format!("\n  its line: {l}")).unwrap_or_default(), if stderr.is_empty() { String::new() } else { format!("\n  its last stderr lines:\n{stderr}") })]
 pub struct AgentError {
     /// The unit (`split/task_id repeat R subgoal K, step T`).
     pub unit: String,
@@ -635,8 +635,8 @@ pub fn run(cfg: &NavigateConfig, ctx: &StageCtx) -> Result<NavigateSummary, Stag
         cfg,
         renderer: cfg.renderer.build(),
         detector: cfg.detector.build(),
-        sizes: SizeTable::load(cfg.sizes.as_deref())?,
-        plans: FloorPlans::new(&cfg.layouts),
+        sizes: SizeTable::load(cfg.sizes.as_deref(), cap)?,
+        plans: FloorPlans::new(&cfg.layouts, cap),
         grids: Mutex::new(HashMap::new()),
         expert_cells: index.expert_cells,
         extra_cells,

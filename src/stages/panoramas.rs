@@ -98,7 +98,7 @@ impl Tools {
         Ok(Tools {
             renderer: cfg.renderer.build(),
             detector: cfg.detector.build(),
-            sizes: SizeTable::load(cfg.sizes_file.as_deref())?,
+            sizes: SizeTable::load(cfg.sizes_file.as_deref(), cfg.source.cap())?,
         })
     }
 }
@@ -431,7 +431,7 @@ pub fn run(cfg: &PanoramasConfig, ctx: &StageCtx) -> Result<PanoramasSummary, St
         cfg.episodes_per_shard,
     )?
     .with_shard(ctx.shard.map(|s| s.suffix()));
-    let plans = FloorPlans::new(&cfg.layouts);
+    let plans = FloorPlans::new(&cfg.layouts, cfg.source.cap());
     let tools = Tools::of(cfg)?;
     // The MCAPs go to <staging>/frames/<split>/<trial>.mcap.
     let staging_root = staging.table_dir("frames");

@@ -121,12 +121,14 @@ fn find(cfg: &ShowConfig) -> Result<Episode, ShowError> {
     })
 }
 
-/// Draws the picture and returns PNG bytes.
+/// Draws the picture and returns PNG bytes (layout files read up to `cap`
+/// bytes).
 pub fn picture(
     ep: &Episode,
     t: usize,
     layouts: &std::path::Path,
     sizes: &SizeTable,
+    cap: u64,
 ) -> Result<Vec<u8>, ShowError> {
     if t >= ep.low.len() {
         return Err(ShowError::NoStep {
@@ -135,7 +137,7 @@ pub fn picture(
             steps: ep.low.len(),
         });
     }
-    let plans = FloorPlans::new(layouts);
+    let plans = FloorPlans::new(layouts, cap);
     let fp = plans.get(&ep.floor_plan);
     let (layout, receptacles) = match fp.as_ref() {
         Ok(v) => v,
@@ -248,7 +250,8 @@ pub fn picture(
 /// Runs `show`.
 pub fn run(cfg: &ShowConfig, ctx: &StageCtx) -> Result<(), ShowError> {
     let ep = find(cfg)?;
-    let png = picture(&ep, cfg.t, &cfg.layouts, &SizeTable::embedded())?;
+    let cap = crate::alfred::source::cap_bytes(cfg.max_file_mb);
+    let png = picture(&ep, cfg.t, &cfg.layouts, &SizeTable::embedded(), cap)?;
     write_atomic_in(&cfg.out, &png, ctx.tmp_dir.as_deref()).map_err(StageError::from)?;
     Ok(())
 }

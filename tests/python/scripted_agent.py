@@ -3,7 +3,8 @@
 
   actions:A,B,...   replies with these actions in order at every unit
                     (`<<stop>>` after them), with goal_pred [0, 1]
-  exit:N            exits (status 3) at observation N, saying why on stderr
+  exit:N            walks ahead, and exits (status 3) at observation N,
+                    saying why on stderr
   hang:N            never answers observation N
   garbage:N         answers observation N with a line that is not JSON
 
@@ -22,7 +23,8 @@ for line in sys.stdin:
         log.write(json.dumps(msg) + "\n")
         log.flush()
     if msg["type"] == "start":
-        script = arg.split(",") if mode == "actions" else []
+        # The failure modes walk ahead until they fail.
+        script = [a for a in arg.split(",") if a] if mode == "actions" else ["MoveAhead_25"] * 1000
         step = 0
         continue
     if msg["type"] != "observe":
