@@ -607,3 +607,213 @@ fn a_damaged_table_beside_the_outputs_keeps_the_old_card_and_the_run_goes_on() {
     );
     assert_eq!(std::fs::read(out.path().join("README.md")).unwrap(), card);
 }
+
+/// Kind 8: an empty selection never replaces tables with empty ones.
+#[test]
+fn an_empty_split_list_is_refused_and_the_tables_stay() {
+    let out = tempfile::tempdir().unwrap();
+    let (code, err) = labels(&fixture_data(), out.path(), &[]);
+    assert_eq!(code, 0, "{err}");
+    let before = tree(out.path());
+    for splits in ["", ",", " , "] {
+        let (code, err) = labels(&fixture_data(), out.path(), &["--splits", splits]);
+        assert_eq!(code, 1, "--splits {splits:?}: {err}");
+        assert!(err.contains("--splits names no split"), "{err}");
+    }
+    let after = tree(out.path());
+    for (k, v) in &before {
+        if !k.starts_with(".state") {
+            assert_eq!(after.get(k), Some(v), "{k} changed");
+        }
+    }
+}
+
+/// Kind 9: two rollout files with the same stem need their own names.
+#[test]
+fn rollout_sets_with_the_same_default_name_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    std::fs::create_dir_all(&a).unwrap();
+    std::fs::create_dir_all(&b).unwrap();
+    for d in [&a, &b] {
+        let f = d.join("run.jsonl");
+        let (code, _, err) = run(&["rollouts", "--out", f.to_str().unwrap()]);
+        assert_eq!(code, 0, "{err}");
+    }
+    let out = tmp.path().join("eval");
+    let (fa, fb) = (a.join("run.jsonl"), b.join("run.jsonl"));
+    let (code, _, err) = run(&[
+        "eval",
+        "--rollouts",
+        fa.to_str().unwrap(),
+        "--rollouts",
+        fb.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("would both be named run"), "{err}");
+    assert!(!out.join("metrics.md").exists());
+    // Named, they are two sets.
+    let (code, _, err) = run(&[
+        "eval", "--rollouts", fa.to_str().unwrap(), "--rollouts", fb.to_str().unwrap(),
+        "--name", "a", "--name", "b", "--out", out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+}
+
+/// Kind 14: a name with `|` or a line break keeps the metrics table whole.
+#[test]
+fn set_names_are_escaped_in_the_metrics_table() {
+    let tmp = tempfile::tempdir().unwrap();
+    let f = tmp.path().join("r.jsonl");
+    let (code, _, err) = run(&["rollouts", "--out", f.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    let out = tmp.path().join("eval");
+    let (code, _, err) = run(&[
+        "eval", "--rollouts", f.to_str().unwrap(), "--name", "a|b\nc", "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let md = std::fs::read_to_string(out.join("metrics.md")).unwrap();
+    let row = md.lines().find(|l| l.starts_with("| a")).unwrap();
+    assert!(row.starts_with("| a\\|b c |"), "{row}");
+    let header = md.lines().find(|l| l.starts_with("| Rollouts |")).unwrap();
+    let cells = |l: &str| l.replace("\\|", "").matches('|').count();
+    assert_eq!(cells(row), cells(header), "{row}\n{header}");
+}
+
+/// Kinds 11 and 14: an input that is not a regular file, or is larger than
+/// the cap, is an error naming it; nothing waits on a FIFO or reads
+/// /dev/zero forever.
+#[test]
+fn unbounded_or_special_inputs_are_refused_by_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    let fifo = tmp.path().join("fifo.jsonl");
+    let made = std::process::Command::new("mkfifo").arg(&fifo).status().unwrap();
+    assert!(made.success());
+    let out = tmp.path().join("eval");
+    for input in ["/dev/zero", fifo.to_str().unwrap()] {
+        let (code, _, err) = run(&["eval", "--rollouts", input, "--out", out.to_str().unwrap()]);
+        assert_eq!(code, 1, "{input}: {err}");
+        assert!(err.contains(input) && err.contains("not a regular file"), "{err}");
+    }
+    // A grid or a size table over the cap, a layout over the cap.
+    let big = tmp.path().join("big.json");
+    std::fs::write(&big, vec![b' '; 2 << 20]).unwrap();
+    let r = tmp.path().join("r.jsonl");
+    assert_eq!(run(&["rollouts", "--out", r.to_str().unwrap()]).0, 0);
+    let (code, _, err) = run(&[
+        "eval", "--rollouts", r.to_str().unwrap(), "--grid", big.to_str().unwrap(),
+        "--max-file-mb", "1", "--out", out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("big.json") && err.contains("cap"), "{err}");
+    let pano = tmp.path().join("pano");
+    let (code, _, err) = run(&[
+        "panoramas", "--sizes", big.to_str().unwrap(), "--max-file-mb", "1", "--out",
+        pano.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("big.json") && err.contains("cap"), "{err}");
+    let layouts = tmp.path().join("layouts");
+    copy_tree(&root().join("fixtures/layouts"), &layouts);
+    let mut npy = std::fs::read(layouts.join("FloorPlan8-layout.npy")).unwrap();
+    npy.resize(2 << 20, 0);
+    std::fs::write(layouts.join("FloorPlan8-layout.npy"), npy).unwrap();
+    let (code, _, err) = run(&[
+        "panoramas", "--layouts", layouts.to_str().unwrap(), "--max-file-mb", "1", "--out",
+        pano.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 3, "{err}");
+    assert!(err.contains("FloorPlan8-layout.npy") && err.contains("cap"), "{err}");
+}
+
+/// Kind 14: a folder under --data that is not a split is named, not
+/// skipped without a word.
+#[test]
+fn folders_that_are_not_splits_are_named() {
+    let data = data_copy();
+    std::fs::create_dir_all(data.path().join("valid_sene/x")).unwrap();
+    let out = tempfile::tempdir().unwrap();
+    let (code, err) = labels(data.path(), out.path(), &[]);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("not read") && err.contains("valid_sene"), "{err}");
+}
+
+/// Kind 1: an input that is one of OUT's own table folders is never
+/// replaced, whoever claims it.
+#[test]
+fn an_input_inside_a_table_folder_of_out_is_refused() {
+    let out = tempfile::tempdir().unwrap();
+    let (code, err) = labels(&fixture_data(), out.path(), &[]);
+    assert_eq!(code, 0, "{err}");
+    // The user fills OUT/episodes with episodes and labels them into OUT.
+    let episodes = out.path().join("episodes");
+    std::fs::remove_dir_all(&episodes).unwrap();
+    copy_tree(&fixture_data(), &episodes);
+    let before = tree(&episodes);
+    let (code, err) = labels(&episodes, out.path(), &[]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("overlap") && err.contains("never writes"), "{err}");
+    assert_eq!(tree(&episodes), before, "the user's episodes are intact");
+}
+
+/// Kinds 2 and 6: a pipeline whose stage writes into another stage's input,
+/// or reads what a later stage writes, is refused before anything runs.
+#[test]
+fn a_pipeline_that_writes_onto_an_input_or_reads_ahead_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let layouts = tmp.path().join("layouts");
+    copy_tree(&root().join("fixtures/layouts"), &layouts);
+    let before = tree(&layouts);
+    let head = format!(
+        "[vars]\ndata = \"{}\"\nlayouts = \"{}\"\nout = \"{}\"\n",
+        fixture_data().display(),
+        layouts.display(),
+        tmp.path().join("out").display()
+    );
+    let onto = format!(
+        "{head}[[stage]]\nrun = \"rollouts\"\ndata = \"${{data}}\"\nout = \"${{layouts}}/r.jsonl\"\n\
+         [[stage]]\nrun = \"eval\"\ndata = \"${{data}}\"\nlayouts = \"${{layouts}}\"\nrollouts = [\"${{layouts}}/r.jsonl\"]\nout = \"${{out}}\"\n"
+    );
+    let ahead = format!(
+        "{head}[[stage]]\nrun = \"labels\"\ndata = \"${{data}}\"\nout = \"${{out}}\"\npanoramas = \"${{out}}/panoramas\"\n\
+         [[stage]]\nrun = \"panoramas\"\ndata = \"${{data}}\"\nlayouts = \"${{layouts}}\"\nout = \"${{out}}\"\n"
+    );
+    for (text, want) in [(onto, "inside the --layouts"), (ahead, "which stage 'panoramas' writes later")] {
+        let p = tmp.path().join("p.toml");
+        std::fs::write(&p, text).unwrap();
+        let (code, _, err) = run(&["run", "-q", p.to_str().unwrap()]);
+        assert_eq!(code, 1, "{err}");
+        assert!(err.contains(want), "{err}");
+        assert!(!tmp.path().join("out").exists(), "nothing was run");
+    }
+    assert_eq!(tree(&layouts), before, "the layouts are intact");
+}
+
+/// Kind 13: wrong inputs are found before the first episode and before
+/// anything is written.
+#[test]
+fn wrong_inputs_are_found_before_anything_is_written() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let o = out.to_str().unwrap();
+    // A layouts folder without layouts: one error, not one per episode.
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let (code, _, err) = run(&["panoramas", "-q", "--layouts", empty.to_str().unwrap(), "--out", o]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("holds no FloorPlanN-layout.npy"), "{err}");
+    assert_eq!(err.matches("bad_layout").count(), 0, "{err}");
+    assert!(!out.exists(), "nothing was written");
+    // A pipeline whose data does not exist leaves no lock and no folders.
+    let missing = tmp.path().join("missing");
+    let set_data = format!("data={}", missing.display());
+    let set_out = format!("out={o}");
+    let file = root().join("pipelines/fixture.toml");
+    let (code, _, err) = run(&["run", "-q", file.to_str().unwrap(), "--set", &set_data, "--set", &set_out]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("no such file or folder"), "{err}");
+    assert!(!out.exists(), "nothing was written: {:?}", std::fs::read_dir(&out).ok().map(|d| d.count()));
+}

@@ -382,7 +382,6 @@ fn shards_merge_into_the_unsharded_dataset() {
         "metrics.png",
         "show.png",
         "frames/valid_unseen/trial_T20190908_113610_425142.mcap",
-        "README.md",
         "info.json",
     ] {
         assert_eq!(
@@ -390,6 +389,20 @@ fn shards_merge_into_the_unsharded_dataset() {
             std::fs::read(sharded.join(f)).unwrap(),
             "{f}"
         );
+    }
+    // The card is the same but for the names of the files it lists, and it
+    // lists every table file of the sharded output.
+    let card = std::fs::read(sharded.join("README.md")).unwrap();
+    assert_eq!(
+        common::card_without_file_names(&std::fs::read(whole.join("README.md")).unwrap()),
+        common::card_without_file_names(&card)
+    );
+    let card = String::from_utf8(card).unwrap();
+    for t in ["steps", "subgoals", "episodes", "panoramas", "examples"] {
+        for f in common::shards(&sharded.join(t)) {
+            let name = format!("\"{t}/{}\"", f.file_name().unwrap().to_string_lossy());
+            assert!(card.contains(&name), "{name} not in the card:\n{card}");
+        }
     }
     // The manifest counts the union.
     let m: serde_json::Value =

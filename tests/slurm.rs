@@ -308,6 +308,15 @@ fn a_slurm_job_array_and_merge_equal_a_single_run() {
     let (pa, pb) = (plain(&a), plain(&b));
     assert_eq!(pa.keys().collect::<Vec<_>>(), pb.keys().collect::<Vec<_>>());
     for (k, v) in &pa {
+        if k == "README.md" {
+            // The card names the files: shard files in the cluster run.
+            assert_eq!(
+                common::card_without_file_names(v),
+                common::card_without_file_names(&pb[k]),
+                "the dataset card differs between the single run and the cluster run"
+            );
+            continue;
+        }
         assert!(
             v == &pb[k],
             "{k} differs between the single run and the cluster run"

@@ -100,19 +100,6 @@ pub fn present_splits(root: &Path) -> Result<Vec<String>, SourceError> {
         .filter(|n| SPLITS.contains(&n.as_str()))
         .cloned()
         .collect();
-    let others: Vec<&str> = names
-        .iter()
-        .map(String::as_str)
-        .filter(|n| !SPLITS.contains(n))
-        .collect();
-    if !splits.is_empty() && !others.is_empty() {
-        eprintln!(
-            "alfred-prep: {}: not read (not ALFRED split folders: {}): {}",
-            root.display(),
-            SPLITS.join(", "),
-            others.join(", ")
-        );
-    }
     if splits.is_empty() {
         let looks_like_split = names
             .iter()
@@ -156,6 +143,20 @@ pub fn list_episodes(
         return Err(SourceError::NoSplitGiven);
     }
     let present = present_splits(root)?;
+    let others: Vec<String> = sorted_dirs(root)
+        .map(|d| d.into_iter().map(|(n, _)| n).collect::<Vec<_>>())
+        .unwrap_or_default()
+        .into_iter()
+        .filter(|n: &String| !SPLITS.contains(&n.as_str()))
+        .collect();
+    if !others.is_empty() {
+        eprintln!(
+            "alfred-prep: {}: not read (not ALFRED split folders: {}): {}",
+            root.display(),
+            SPLITS.join(", "),
+            others.join(", ")
+        );
+    }
     let mut wanted: Vec<String> = match splits {
         Some(s) => {
             for split in s {

@@ -176,6 +176,32 @@ fn resolved(path: &Path) -> PathBuf {
     }
 }
 
+/// Where `a` lies against `b`, both resolved (links followed as far as
+/// they exist): the same place, strictly inside, or neither.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Overlap {
+    /// The same file or folder.
+    Same,
+    /// `a` lies strictly inside `b`.
+    Inside,
+    /// `b` lies strictly inside `a`.
+    Contains,
+}
+
+/// How `a` and `b` overlap, if they do.
+pub fn overlap(a: &Path, b: &Path) -> Option<Overlap> {
+    let (a, b) = (resolved(a), resolved(b));
+    if a == b {
+        Some(Overlap::Same)
+    } else if a.starts_with(&b) {
+        Some(Overlap::Inside)
+    } else if b.starts_with(&a) {
+        Some(Overlap::Contains)
+    } else {
+        None
+    }
+}
+
 /// An error when the output `out` (given as `out_flag`) would land on one
 /// of the command's inputs: the same file as an input file, or anywhere
 /// inside an input folder. An input inside the output folder is fine (`labels

@@ -20,7 +20,8 @@ use crate::pipeline::fingerprint::{shard_records, Fingerprints};
 use crate::pipeline::lock::{clear_leftovers, lock_output, state_tmp};
 use crate::pipeline::plan::{Commands, Pipeline, StageSpec};
 use crate::pipeline::report::{EXIT_FAILURE, EXIT_OK};
-use crate::pipeline::stage::{check, MergeBy, Outcome, StageCtx};
+use crate::io::outdir::{overlap, Overlap};
+use crate::pipeline::stage::{check, check_inputs, MergeBy, Outcome, StageCtx};
 use crate::pipeline::state::{merge_entries, record_path, written, Record, WrittenFile};
 
 pub use crate::pipeline::lock::Mode;
@@ -162,6 +163,45 @@ fn merge(
     }
 }
 
+/// Refuses, before anything runs, a stage that writes into another
+/// stage's input folder (a `rollouts` whose `out` is in `${layouts}`), and
+/// a stage that reads what a later stage writes (it would read the last
+/// run's files).
+fn check_order(pipeline: &Pipeline) -> anyhow::Result<()> {
+    for (i, reader) in pipeline.stages.iter().enumerate() {
+        for (flag, input) in reader.stage.inputs() {
+            for (j, writer) in pipeline.stages.iter().enumerate() {
+                if i == j {
+                    continue;
+                }
+                for written in writer.stage.outputs() {
+                    match overlap(input, &written) {
+                        Some(Overlap::Contains) => bail!(
+                            "stage '{}' writes {}, inside the {flag} {} that stage '{}' reads: \
+                             alfred-prep never writes onto an input (nothing was run)",
+                            writer.name,
+                            written.display(),
+                            input.display(),
+                            reader.name
+                        ),
+                        Some(_) if j > i => bail!(
+                            "stage '{}' reads {} ({flag}), which stage '{}' writes later in \
+                             {}: put '{}' first (nothing was run)",
+                            reader.name,
+                            input.display(),
+                            writer.name,
+                            pipeline.file.display(),
+                            writer.name
+                        ),
+                        _ => {}
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Runs a pipeline whose stage commands `commands` knows; never panics on
 /// bad input, returns the rows and exit code.
 pub fn run(opts: &RunOptions, commands: &dyn Commands) -> anyhow::Result<RunSummary> {
@@ -175,6 +215,25 @@ pub fn run(opts: &RunOptions, commands: &dyn Commands) -> anyhow::Result<RunSumm
     };
     for spec in &pipeline.stages {
         check(spec.stage.as_ref(), shard).with_context(|| {
+            format!(
+                "stage '{}' of {} (nothing was run)",
+                spec.name,
+                pipeline.file.display()
+            )
+        })?;
+    }
+    check_order(&pipeline)?;
+    for (i, spec) in pipeline.stages.iter().enumerate() {
+        // An input an earlier stage writes is made by the run.
+        let made = |p: &Path| {
+            pipeline.stages[..i].iter().any(|e| {
+                e.stage
+                    .outputs()
+                    .iter()
+                    .any(|o| matches!(overlap(p, o), Some(Overlap::Same | Overlap::Inside)))
+            })
+        };
+        check_inputs(spec.stage.as_ref(), &made).with_context(|| {
             format!(
                 "stage '{}' of {} (nothing was run)",
                 spec.name,

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 
 use serde_json::Value;
 
-use crate::io::outdir::refuse_onto_inputs;
+use crate::io::outdir::{overlap, refuse_onto_inputs};
 use crate::io::parquet::OutputFile;
 use crate::io::shard::Shard;
 use crate::pipeline::report::RunReport;
@@ -218,9 +218,67 @@ impl<T: StageConfig> Stage for T {
     }
 }
 
-/// Refuses a stage whose output lies on one of its inputs (contract §7).
+/// Refuses a stage whose output lies on one of its inputs (contract §7):
+/// `--out` inside an input folder or on an input file, and any folder or
+/// file it writes (a table folder) that is, holds or lies in an input, so
+/// `--data OUT/episodes` is never replaced, whoever owns it.
 pub fn check(stage: &dyn Stage, shard: Option<Shard>) -> anyhow::Result<()> {
     refuse_onto_inputs("--out", &stage.out_file(shard), &stage.inputs())?;
+    for written in stage.outputs() {
+        for (flag, input) in stage.inputs() {
+            if overlap(&written, input).is_some() {
+                anyhow::bail!(
+                    "{flag} {} and {} (which {} writes) overlap; alfred-prep never writes \
+                     onto its inputs: choose another --out or move the input (nothing was \
+                     changed)",
+                    input.display(),
+                    written.display(),
+                    stage.command()
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Refuses a stage whose inputs are not there, before anything is written
+/// (no lock, no folder): every input must exist but those `made` says an
+/// earlier stage of the run writes; `--data` must hold ALFRED's split
+/// folders and `--layouts` at least one `FloorPlanN-layout.npy`.
+pub fn check_inputs(stage: &dyn Stage, made: &dyn Fn(&Path) -> bool) -> anyhow::Result<()> {
+    for (flag, input) in stage.inputs() {
+        if made(input) {
+            continue;
+        }
+        if std::fs::metadata(input).is_err() {
+            anyhow::bail!(
+                "{flag} {}: no such file or folder (nothing was written)",
+                input.display()
+            );
+        }
+        match flag {
+            "--data" => {
+                crate::alfred::source::present_splits(input)?;
+            }
+            "--layouts" => {
+                let has_layout = std::fs::read_dir(input)
+                    .map(|rd| {
+                        rd.flatten().any(|e| {
+                            e.file_name().to_string_lossy().ends_with("-layout.npy")
+                        })
+                    })
+                    .unwrap_or(false);
+                if !has_layout {
+                    anyhow::bail!(
+                        "--layouts {} holds no FloorPlanN-layout.npy: give ALFRED's \
+                         gen/layouts folder (nothing was written)",
+                        input.display()
+                    );
+                }
+            }
+            _ => {}
+        }
+    }
     Ok(())
 }
 
@@ -228,6 +286,7 @@ pub fn check(stage: &dyn Stage, shard: Option<Shard>) -> anyhow::Result<()> {
 /// writer, then run.
 pub fn run_direct(stage: &dyn Stage, ctx: &StageCtx) -> anyhow::Result<Outcome> {
     check(stage, ctx.shard)?;
+    check_inputs(stage, &|_| false)?;
     let _lock = match stage.out_dir() {
         Some(dir) => crate::pipeline::lock::lock_output(dir, ctx.shard)?,
         None => Vec::new(),

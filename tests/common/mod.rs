@@ -90,3 +90,14 @@ pub fn copy_tree(from: &Path, to: &Path) {
         }
     }
 }
+
+/// A dataset card (`OUT/README.md`) without the file names of its
+/// `data_files` lists: a sharded run's card names shard files where a
+/// whole run's names part files, and is otherwise the same.
+pub fn card_without_file_names(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes)
+        .lines()
+        .filter(|l| !l.starts_with("    - \""))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
