@@ -414,7 +414,8 @@ fn shards_merge_into_the_unsharded_dataset() {
             .as_array()
             .unwrap()
             .len(),
-        5
+        // Three table files (a file per shard and split) and three MCAPs.
+        6
     );
 
     // Merged again: up to date. An unsharded run replaces the shard files.

@@ -350,6 +350,42 @@ pub fn files_under(dir: &Path) -> Result<Vec<String>, IoError> {
     Ok(out)
 }
 
+/// Every file under `dir` as a sorted relative path, following symbolic
+/// links to files and folders (an input tree read through a linked split
+/// or task folder is fingerprinted by what the link points at); a link
+/// that loops back to a folder already walked is listed, not followed.
+pub fn input_files(dir: &Path) -> Result<Vec<String>, IoError> {
+    let mut out = Vec::new();
+    let mut seen = std::collections::HashSet::new();
+    if let Ok(c) = dir.canonicalize() {
+        seen.insert(c);
+    }
+    let mut stack = vec![(dir.to_path_buf(), String::new())];
+    while let Some((d, prefix)) = stack.pop() {
+        let entries = std::fs::read_dir(&d).map_err(|e| IoError::file(&d, e))?;
+        for entry in entries {
+            let entry = entry.map_err(|e| IoError::file(&d, e))?;
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let rel = if prefix.is_empty() {
+                name
+            } else {
+                format!("{prefix}/{name}")
+            };
+            let path = entry.path();
+            // metadata() follows links; a dangling link is listed as a file.
+            let is_dir = std::fs::metadata(&path).is_ok_and(|m| m.is_dir());
+            let fresh = is_dir && path.canonicalize().is_ok_and(|c| seen.insert(c));
+            if fresh {
+                stack.push((path, rel));
+            } else {
+                out.push(rel);
+            }
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
 impl Drop for Staging {
     fn drop(&mut self) {
         if !self.committed {

@@ -126,6 +126,11 @@ struct Var {
 
 pub use crate::io::outdir::normalize;
 
+/// The longest value a substitution may make (a path or a flag value; 64
+/// KiB is far beyond any, and variables that double each other stop here
+/// instead of exhausting memory).
+const MAX_VALUE: usize = 64 << 10;
+
 /// Substitutes `${name}` in `s`; returns the text and the variable it starts
 /// with, if any.
 fn substitute<'a>(
@@ -147,6 +152,13 @@ fn substitute<'a>(
             leading = Some(var);
         }
         first = false;
+        if out.len() + var.value.len() > MAX_VALUE {
+            return Err(format!(
+                "'{}': substituting ${{{name}}} makes a value of more than {MAX_VALUE} bytes \
+                 (do variables double each other?)",
+                s.chars().take(60).collect::<String>()
+            ));
+        }
         out.push_str(&var.value);
         rest = &rest[at + end + 1..];
     }
@@ -505,6 +517,16 @@ task = "${task}"
             (format!("{base}[[stage]]\nrun = \"labels\"\njobs = 3\n"), "--jobs"),
             (format!("{base}[[stage]]\nrun = \"labels\"\nquiet = true\n"), "--quiet"),
             ("[vars\n".to_string(), "p.toml"),
+            (
+                {
+                    let mut t = String::from("[vars]\ndata = \"d\"\nlayouts = \"l\"\nout = \"${a40}\"\na0 = \"xxxxxxxxxxxxxxxx\"\n");
+                    for i in 1..=40 {
+                        t += &format!("a{i} = \"${{a{}}}${{a{}}}\"\n", i - 1, i - 1);
+                    }
+                    t + "[[stage]]\nrun = \"labels\"\n"
+                },
+                "more than 65536 bytes",
+            ),
         ];
         for (text, want) in cases {
             let p = write(d.path(), &text);

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::io::outdir::{files_under, STATE_DIR};
+use crate::io::outdir::STATE_DIR;
 use crate::io::parquet::hex;
 use crate::io::{write_atomic_in, IoError};
 
@@ -147,7 +147,7 @@ pub fn input_digest(p: &Path) -> Result<String, IoError> {
         return Ok(format!("file:{}", sha256_file(p)?));
     }
     let mut h = Sha256::new();
-    for rel in files_under(p)? {
+    for rel in crate::io::outdir::input_files(p)? {
         if rel.starts_with(".state/") {
             continue;
         }
