@@ -817,3 +817,90 @@ fn wrong_inputs_are_found_before_anything_is_written() {
     assert!(err.contains("no such file or folder"), "{err}");
     assert!(!out.exists(), "nothing was written: {:?}", std::fs::read_dir(&out).ok().map(|d| d.count()));
 }
+
+/// Kind 7: panoramas of other episodes: each episode without views is
+/// rejected by name, and a folder that matches none is exit 1.
+#[test]
+fn panoramas_of_other_episodes_are_named_and_a_folder_of_none_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let pano_out = tmp.path().join("p");
+    // Panoramas of valid_unseen only.
+    let (code, _, err) = run(&[
+        "panoramas", "-q", "--splits", "valid_unseen", "--out", pano_out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let pano = pano_out.join("panoramas");
+    let out = tmp.path().join("o");
+    let (code, err) = labels(&fixture_data(), &out, &["--panoramas", pano.to_str().unwrap()]);
+    assert_eq!(code, 3, "{err}");
+    assert_eq!(err.matches("no_panorama").count(), 2, "{err}");
+    let (code, err) = labels(
+        &fixture_data(),
+        &tmp.path().join("o2"),
+        &["--panoramas", pano.to_str().unwrap(), "--splits", "valid_seen"],
+    );
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("no views of any of the 2 episodes"), "{err}");
+    assert!(!tmp.path().join("o2/examples").exists());
+    // The wrong folder says which one was expected.
+    for wrong in [pano_out.clone(), out.join("steps")] {
+        let (code, err) = labels(&fixture_data(), &tmp.path().join("o3"), &["--panoramas", wrong.to_str().unwrap()]);
+        assert_eq!(code, 1, "{err}");
+        assert!(err.contains("usually OUT/panoramas"), "{err}");
+    }
+}
+
+/// Kind 10: variables that double each other stop with a message.
+#[test]
+fn doubling_variables_are_bounded() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut text = format!(
+        "[vars]\ndata = \"{}\"\nlayouts = \"l\"\nout = \"${{a40}}\"\na0 = \"xxxxxxxxxxxxxxxx\"\n",
+        fixture_data().display()
+    );
+    for i in 1..=40 {
+        text += &format!("a{i} = \"${{a{}}}${{a{}}}\"\n", i - 1, i - 1);
+    }
+    text += "[[stage]]\nrun = \"labels\"\ndata = \"${data}\"\nout = \"${out}\"\n";
+    let p = tmp.path().join("p.toml");
+    std::fs::write(&p, text).unwrap();
+    let (code, _, err) = run(&["run", "-q", p.to_str().unwrap()]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("more than 65536 bytes") && err.contains("p.toml"), "{err}");
+}
+
+/// Kind 5: an episode edited behind a symlinked split folder reruns the
+/// stage that reads it.
+#[test]
+fn an_episode_edited_behind_a_symlink_reruns_its_stage() {
+    let tmp = tempfile::tempdir().unwrap();
+    let real = tmp.path().join("real");
+    copy_tree(&fixture_data(), &real);
+    let data = tmp.path().join("data");
+    std::fs::create_dir_all(&data).unwrap();
+    std::os::unix::fs::symlink(real.join("valid_seen"), data.join("valid_seen")).unwrap();
+    std::os::unix::fs::symlink(real.join("valid_unseen"), data.join("valid_unseen")).unwrap();
+    let p = tmp.path().join("p.toml");
+    std::fs::write(
+        &p,
+        format!(
+            "[vars]\ndata = \"{}\"\nlayouts = \"l\"\nout = \"{}\"\n[[stage]]\nrun = \"labels\"\ndata = \"${{data}}\"\nout = \"${{out}}\"\n",
+            data.display(),
+            tmp.path().join("out").display()
+        ),
+    )
+    .unwrap();
+    let (code, table, err) = run(&["run", "-q", p.to_str().unwrap()]);
+    assert_eq!(code, 0, "{table}{err}");
+    let (_, table, _) = run(&["run", "-q", p.to_str().unwrap()]);
+    assert!(table.contains("up to date"), "{table}");
+    // Edit an episode through the real path: one annotation's text.
+    let ep = real.join(EPISODE);
+    let text = std::fs::read_to_string(&ep).unwrap();
+    let edited_text = text.replacen("\"task_desc\": \"", "\"task_desc\": \"Edited: ", 1);
+    assert_ne!(text, edited_text);
+    std::fs::write(&ep, edited_text).unwrap();
+    let (code, table, err) = run(&["run", "-q", p.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(!table.contains("up to date"), "the edit behind the link was seen:\n{table}");
+}

@@ -118,7 +118,8 @@ impl PanoramaIndex {
         if files.is_empty() {
             return Err(IoError::Other {
                 path: dir.into(),
-                message: "no .parquet shards (expected OUT/panoramas from `alfred-prep panoramas`)"
+                message: "no .parquet files: --panoramas takes the folder `alfred-prep \
+                          panoramas` writes, usually OUT/panoramas"
                     .into(),
             });
         }
@@ -137,7 +138,10 @@ impl PanoramaIndex {
                         .cloned()
                         .ok_or_else(|| IoError::Other {
                             path: path.clone(),
-                            message: format!("no column {n}"),
+                            message: format!(
+                                "not a panoramas table (no column {n}): --panoramas takes the \
+                                 folder `alfred-prep panoramas` writes, usually OUT/panoramas"
+                            ),
                         })
                 };
                 let (task, t, view, hor, dets) = (

@@ -71,6 +71,17 @@ impl StageConfig for LabelsConfig {
     }
 }
 
+/// `--panoramas` holds views of none of the episodes read: a wrong folder
+/// (nothing is written).
+#[derive(Debug, thiserror::Error)]
+#[error("--panoramas {}: no views of any of the {episodes} episodes read (a panorama table of other episodes?); nothing was written", dir.display())]
+pub struct NoPanoramaMatch {
+    /// The folder.
+    pub dir: PathBuf,
+    /// Episodes without views.
+    pub episodes: u64,
+}
+
 /// What the stage did.
 #[derive(Debug)]
 pub struct LabelsSummary {
@@ -176,6 +187,20 @@ fn work(
             Rejection::expected(Reason::TaskFilter),
             Work::Skipped(Some(Box::new(row))),
         );
+    }
+    if let Some(idx) = panoramas {
+        let has_nav = ep.low.iter().any(|a| ep.subgoals[a.high_idx].is_nav());
+        if has_nav && !idx.has_episode(&ep.task_id) {
+            row.status = Reason::NoPanorama.as_str().into();
+            return Read::rejected(
+                ep.task_id.clone(),
+                Rejection::new(
+                    Reason::NoPanorama,
+                    "the --panoramas folder has no views of this episode (run panoramas on the same episodes)",
+                ),
+                Work::Skipped(Some(Box::new(row))),
+            );
+        }
     }
     let labels = match episode_labels(&r.split, &ep, panoramas) {
         Ok(l) => l,
@@ -286,6 +311,15 @@ pub fn run(cfg: &LabelsConfig, ctx: &StageCtx) -> Result<LabelsSummary, StageErr
             Ok(())
         },
     )?;
+    if let Some(dir) = &cfg.panoramas {
+        let unmatched = report.rejected.get("no_panorama").copied().unwrap_or(0);
+        if unmatched > 0 && report.written == 0 {
+            return Err(StageError::Other(Box::new(NoPanoramaMatch {
+                dir: dir.clone(),
+                episodes: unmatched,
+            })));
+        }
+    }
 
     let mut outputs = steps.finish()?;
     outputs.extend(subgoals.finish()?);

@@ -30,6 +30,9 @@ pub enum Reason {
     BadLayout,
     /// The file is larger than the per-episode cap (not read whole).
     TooLarge,
+    /// `labels --panoramas`: the panorama folder has no views of this
+    /// episode (its tokens would all be empty).
+    NoPanorama,
     /// Expected skip: no expert plan (test splits).
     NoPlan,
     /// Expected skip: outside the `--task` filter.
@@ -53,6 +56,7 @@ impl Reason {
             Reason::DuplicateTaskId => "duplicate_task_id",
             Reason::BadLayout => "bad_layout",
             Reason::TooLarge => "too_large",
+            Reason::NoPanorama => "no_panorama",
             Reason::NoPlan => "no_plan",
             Reason::TaskFilter => "task_filter",
         }
