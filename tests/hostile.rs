@@ -833,7 +833,7 @@ fn panoramas_of_other_episodes_are_named_and_a_folder_of_none_refused() {
     let out = tmp.path().join("o");
     let (code, err) = labels(&fixture_data(), &out, &["--panoramas", pano.to_str().unwrap()]);
     assert_eq!(code, 3, "{err}");
-    assert_eq!(err.matches("no_panorama").count(), 2, "{err}");
+    assert_eq!(err.matches(": no_panorama:").count(), 2, "{err}");
     let (code, err) = labels(
         &fixture_data(),
         &tmp.path().join("o2"),
@@ -903,4 +903,86 @@ fn an_episode_edited_behind_a_symlink_reruns_its_stage() {
     let (code, table, err) = run(&["run", "-q", p.to_str().unwrap()]);
     assert_eq!(code, 0, "{err}");
     assert!(!table.contains("up to date"), "the edit behind the link was seen:\n{table}");
+}
+
+/// Kind 3: a table folder replaced whole never takes a user's file with it.
+#[test]
+fn a_users_file_in_a_table_folder_stops_the_commit() {
+    let out = tempfile::tempdir().unwrap();
+    let (code, err) = labels(&fixture_data(), out.path(), &[]);
+    assert_eq!(code, 0, "{err}");
+    let mine = out.path().join("steps/my_analysis.csv");
+    std::fs::write(&mine, "mine").unwrap();
+    let (code, err) = labels(&fixture_data(), out.path(), &[]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("my_analysis.csv") && err.contains("not written by alfred-prep"), "{err}");
+    assert_eq!(std::fs::read(&mine).unwrap(), b"mine");
+}
+
+/// Kind 4: a file output never replaces what alfred-prep did not write.
+#[test]
+fn file_outputs_never_replace_a_users_files() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let (code, err) = labels(&fixture_data(), &out, &[]);
+    assert_eq!(code, 0, "{err}");
+    // show --out into a table folder.
+    let shard = common::shards(&out.join("steps"))[0].clone();
+    let before = std::fs::read(&shard).unwrap();
+    let (code, _, err) = run(&[
+        "show", "--task-id", "trial_T20190909_002950_338362", "--t", "3", "--out",
+        shard.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("table folder"), "{err}");
+    assert_eq!(std::fs::read(&shard).unwrap(), before);
+    // eval over a metrics.md of the user's.
+    let r = tmp.path().join("r.jsonl");
+    assert_eq!(run(&["rollouts", "--out", r.to_str().unwrap()]).0, 0);
+    std::fs::write(out.join("metrics.md"), "my notes").unwrap();
+    let (code, _, err) = run(&["eval", "--rollouts", r.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("metrics.md") && err.contains("not written by alfred-prep"), "{err}");
+    assert_eq!(std::fs::read(out.join("metrics.md")).unwrap(), b"my notes");
+    // Its own files it replaces.
+    std::fs::remove_file(out.join("metrics.md")).unwrap();
+    assert_eq!(run(&["eval", "--rollouts", r.to_str().unwrap(), "--out", out.to_str().unwrap()]).0, 0);
+    assert_eq!(run(&["eval", "--rollouts", r.to_str().unwrap(), "--out", out.to_str().unwrap()]).0, 0);
+}
+
+/// Kinds 12 and 14: a trial folder name near the file-name limit gets a
+/// shortened MCAP name; switching frames off removes the old MCAPs.
+#[test]
+fn long_trial_names_and_frames_switched_off() {
+    let data = data_copy();
+    let long = format!("trial_{}", "x".repeat(248));
+    assert_eq!(long.len(), 254);
+    add_trial(data.path(), &long, |p| {
+        std::fs::write(
+            p,
+            edited(
+                "\"task_id\": \"trial_T20190906_190942_706186\"",
+                "\"task_id\": \"trial_long\"",
+            ),
+        )
+        .unwrap()
+    });
+    let out = tempfile::tempdir().unwrap();
+    let o = out.path().to_str().unwrap();
+    let d = data.path().to_str().unwrap();
+    let (code, _, err) = run(&["panoramas", "-q", "--data", d, "--out", o, "--frames", "mcap"]);
+    assert_eq!(code, 0, "{err}");
+    let names: Vec<String> = std::fs::read_dir(out.path().join("frames/valid_seen"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names.len(), 3, "{names:?}");
+    assert!(names.iter().all(|n| n.len() < 200), "{names:?}");
+    assert!(names.iter().any(|n| n.starts_with("trial_xxxx")), "{names:?}");
+    let (code, _, err) = run(&["panoramas", "-q", "--data", d, "--out", o]);
+    assert_eq!(code, 0, "{err}");
+    let left = std::fs::read_dir(out.path().join("frames"))
+        .map(|d| d.count())
+        .unwrap_or(0);
+    assert_eq!(left, 0, "the old MCAPs are gone");
 }

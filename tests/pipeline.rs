@@ -430,12 +430,13 @@ fn shards_merge_into_the_unsharded_dataset() {
             .keys()
             .filter(|k| k.contains("shard-"))
             .count(),
-        4
+        // The shards' rollout files of the three rollout stages stay.
+        6
     );
     assert_eq!(
         common::shards(&sharded.join("steps")).len(),
-        1,
-        "the unsharded run's table folder holds only its own file"
+        2,
+        "the unsharded run's table folder holds only its own files (one per split)"
     );
 }
 

@@ -286,7 +286,23 @@ pub fn claim_table(out: &Path, table: &str) -> Result<(), IoError> {
     let marker = owned_marker(out, table);
     match std::fs::symlink_metadata(&dest) {
         Err(_) => {}
-        Ok(m) if m.is_dir() && (marker.exists() || listed_in_manifest(out, table)) => {}
+        Ok(m) if m.is_dir() && (marker.exists() || listed_in_manifest(out, table)) => {
+            // The folder is replaced whole: a file in it that alfred-prep
+            // does not write there (a user's notes) stops the commit.
+            if let Some(f) = files_under(&dest)?
+                .into_iter()
+                .find(|f| !(f.ends_with(".parquet") || f.ends_with(".mcap")))
+            {
+                return Err(IoError::Other {
+                    path: dest.join(&f),
+                    message: format!(
+                        "was not written by alfred-prep, and {} is replaced whole: move the \
+                         file out of it (nothing was changed)",
+                        dest.display()
+                    ),
+                });
+            }
+        }
         Ok(_) => {
             return Err(IoError::Other {
                 path: dest,
@@ -302,6 +318,25 @@ pub fn claim_table(out: &Path, table: &str) -> Result<(), IoError> {
         std::fs::create_dir_all(parent).map_err(|e| IoError::file(parent, e))?;
     }
     std::fs::write(&marker, b"").map_err(|e| IoError::file(&marker, e))
+}
+
+/// Whether `path` lies inside a table folder alfred-prep owns (an
+/// `OUT/<table>/` of some output folder above it): a file a user names as
+/// an output there would be lost at that table's next commit, or would
+/// replace one of its files.
+pub fn inside_owned_table(path: &Path) -> Option<PathBuf> {
+    let abs = resolved(path);
+    let mut child = abs.as_path();
+    while let Some(parent) = child.parent() {
+        if let Some(name) = child.file_name() {
+            let table = name.to_string_lossy();
+            if child != abs && owns_table(parent, &table) {
+                return Some(child.to_path_buf());
+            }
+        }
+        child = parent;
+    }
+    None
 }
 
 /// Claims the file `OUT/<name>` (the dataset card's): true when it does

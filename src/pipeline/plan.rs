@@ -131,6 +131,9 @@ pub use crate::io::outdir::normalize;
 /// instead of exhausting memory).
 const MAX_VALUE: usize = 64 << 10;
 
+/// The words of the error for a value over [`MAX_VALUE`].
+const TOO_LONG: &str = "of more than";
+
 /// Substitutes `${name}` in `s`; returns the text and the variable it starts
 /// with, if any.
 fn substitute<'a>(
@@ -154,7 +157,7 @@ fn substitute<'a>(
         first = false;
         if out.len() + var.value.len() > MAX_VALUE {
             return Err(format!(
-                "'{}': substituting ${{{name}}} makes a value of more than {MAX_VALUE} bytes \
+                "'{}': substituting ${{{name}}} makes a value {TOO_LONG} {MAX_VALUE} bytes \
                  (do variables double each other?)",
                 s.chars().take(60).collect::<String>()
             ));
@@ -260,10 +263,18 @@ impl Pipeline {
                     continue;
                 }
                 let ready = |name: &str| vars.get(name);
-                if let Ok((value, leading)) = substitute(&v.value, &ready) {
-                    let base = leading.map_or(v.base.clone(), |l| l.base.clone());
-                    vars.insert(k.clone(), Var { value, base });
-                    progressed = true;
+                match substitute(&v.value, &ready) {
+                    Ok((value, leading)) => {
+                        let base = leading.map_or(v.base.clone(), |l| l.base.clone());
+                        vars.insert(k.clone(), Var { value, base });
+                        progressed = true;
+                    }
+                    // Too long is final; an unknown name may be one not
+                    // resolved yet.
+                    Err(e) if e.contains(TOO_LONG) => {
+                        return Err(err(format!("variable '{k}': {e}")));
+                    }
+                    Err(_) => {}
                 }
             }
             if !progressed {

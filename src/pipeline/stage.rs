@@ -224,6 +224,16 @@ impl<T: StageConfig> Stage for T {
 /// `--data OUT/episodes` is never replaced, whoever owns it.
 pub fn check(stage: &dyn Stage, shard: Option<Shard>) -> anyhow::Result<()> {
     refuse_onto_inputs("--out", &stage.out_file(shard), &stage.inputs())?;
+    if stage.out_dir().is_none() {
+        if let Some(table) = crate::io::outdir::inside_owned_table(&stage.out_file(shard)) {
+            anyhow::bail!(
+                "--out {} lies in {}, a table folder alfred-prep writes and replaces whole: \
+                 choose a file outside it (nothing was changed)",
+                stage.out_file(shard).display(),
+                table.display()
+            );
+        }
+    }
     for written in stage.outputs() {
         for (flag, input) in stage.inputs() {
             if overlap(&written, input).is_some() {

@@ -461,6 +461,18 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
     if let Some(png) = crate::eval::chart::noise_png(&sets) {
         files.push(("nav_sr_vs_noise.png", png));
     }
+    // What alfred-prep did not write it does not replace.
+    for (name, _) in &files {
+        if !crate::io::outdir::claim_file(&cfg.out, name)? {
+            return Err(IoError::Other {
+                path: cfg.out.join(name),
+                message: "exists and was not written by alfred-prep: move it away or choose \
+                          another --out (nothing was changed)"
+                    .into(),
+            }
+            .into());
+        }
+    }
     let mut outputs = Vec::new();
     for (name, bytes) in &files {
         let p = staging.table_dir(name);

@@ -250,13 +250,18 @@ pub fn views_batch(split: &str, task_id: &str, rows: &[ViewRow]) -> Result<Recor
 /// relative to `OUT`, sha256); or the write error that stops the stage.
 type Work = Result<Option<(RecordBatch, usize, Option<OutputFile>)>, IoError>;
 
+/// The longest trial name an MCAP file name keeps whole (bytes); a longer
+/// one is cut and gets the hash suffix (a file name has at most 255).
+const MAX_STEM: usize = 160;
+
 /// The MCAP file of every episode of the data tree, relative to `OUT`:
 /// `frames/<split>/<trial>.mcap`, and where two trial folders of a split
 /// would share that name (one trial name under two task folders, or names
 /// that are the same once made file-safe or compared without case, such as
 /// `trial a` and `trial_A`) `frames/<split>/<trial>.<8 hex>.mcap` for each of
 /// them, the hex from the episode's path under the data root. Made from the
-/// whole list, so every shard names every episode alike.
+/// whole list, so every shard names every episode alike. A trial name
+/// longer than [`MAX_STEM`] bytes is cut there and always gets the hex.
 pub fn frames_names(all: &[EpisodeRef]) -> HashMap<&std::path::Path, String> {
     let base = |r: &EpisodeRef| {
         (
@@ -272,7 +277,8 @@ pub fn frames_names(all: &[EpisodeRef]) -> HashMap<&std::path::Path, String> {
     all.iter()
         .map(|r| {
             let (split, trial) = base(r);
-            let name = if count[&(split.clone(), trial.to_lowercase())] > 1 {
+            let long = trial.len() > MAX_STEM;
+            let name = if long || count[&(split.clone(), trial.to_lowercase())] > 1 {
                 let task = r
                     .path
                     .parent()
@@ -282,7 +288,13 @@ pub fn frames_names(all: &[EpisodeRef]) -> HashMap<&std::path::Path, String> {
                     .unwrap_or_default();
                 let key = format!("{}/{task}/{}", r.split, r.trial);
                 let hex = crate::io::parquet::sha256_hex(key.as_bytes());
-                format!("frames/{split}/{trial}.{}.mcap", &hex[..8])
+                // A file name has at most 255 bytes (with room for the
+                // temporary name's suffix): a long trial name is cut.
+                let mut cut = trial.len().min(MAX_STEM);
+                while !trial.is_char_boundary(cut) {
+                    cut -= 1;
+                }
+                format!("frames/{split}/{}.{}.mcap", &trial[..cut], &hex[..8])
             } else {
                 format!("frames/{split}/{trial}.mcap")
             };
@@ -456,7 +468,11 @@ pub fn run(cfg: &PanoramasConfig, ctx: &StageCtx) -> Result<PanoramasSummary, St
         },
     )?;
     let mut outputs = writer.finish()?;
-    let tables: &[&str] = if cfg.frames_mcap {
+    // Without --frames mcap, the MCAPs an earlier run wrote are removed
+    // (they would no longer match the table); a user's frames/ is left.
+    let stale_frames =
+        !cfg.frames_mcap && crate::io::outdir::owns_table(&cfg.out, "frames");
+    let tables: &[&str] = if cfg.frames_mcap || stale_frames {
         std::fs::create_dir_all(staging.table_dir("frames"))
             .map_err(|e| IoError::file(&cfg.out, e))?;
         &["panoramas", "frames"]
