@@ -656,8 +656,17 @@ fn rollout_sets_with_the_same_default_name_are_refused() {
     assert!(!out.join("metrics.md").exists());
     // Named, they are two sets.
     let (code, _, err) = run(&[
-        "eval", "--rollouts", fa.to_str().unwrap(), "--rollouts", fb.to_str().unwrap(),
-        "--name", "a", "--name", "b", "--out", out.to_str().unwrap(),
+        "eval",
+        "--rollouts",
+        fa.to_str().unwrap(),
+        "--rollouts",
+        fb.to_str().unwrap(),
+        "--name",
+        "a",
+        "--name",
+        "b",
+        "--out",
+        out.to_str().unwrap(),
     ]);
     assert_eq!(code, 0, "{err}");
 }
@@ -671,7 +680,12 @@ fn set_names_are_escaped_in_the_metrics_table() {
     assert_eq!(code, 0, "{err}");
     let out = tmp.path().join("eval");
     let (code, _, err) = run(&[
-        "eval", "--rollouts", f.to_str().unwrap(), "--name", "a|b\nc", "--out",
+        "eval",
+        "--rollouts",
+        f.to_str().unwrap(),
+        "--name",
+        "a|b\nc",
+        "--out",
         out.to_str().unwrap(),
     ]);
     assert_eq!(code, 0, "{err}");
@@ -690,13 +704,19 @@ fn set_names_are_escaped_in_the_metrics_table() {
 fn unbounded_or_special_inputs_are_refused_by_name() {
     let tmp = tempfile::tempdir().unwrap();
     let fifo = tmp.path().join("fifo.jsonl");
-    let made = std::process::Command::new("mkfifo").arg(&fifo).status().unwrap();
+    let made = std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap();
     assert!(made.success());
     let out = tmp.path().join("eval");
     for input in ["/dev/zero", fifo.to_str().unwrap()] {
         let (code, _, err) = run(&["eval", "--rollouts", input, "--out", out.to_str().unwrap()]);
         assert_eq!(code, 1, "{input}: {err}");
-        assert!(err.contains(input) && err.contains("not a regular file"), "{err}");
+        assert!(
+            err.contains(input) && err.contains("not a regular file"),
+            "{err}"
+        );
     }
     // A grid or a size table over the cap, a layout over the cap.
     let big = tmp.path().join("big.json");
@@ -704,14 +724,26 @@ fn unbounded_or_special_inputs_are_refused_by_name() {
     let r = tmp.path().join("r.jsonl");
     assert_eq!(run(&["rollouts", "--out", r.to_str().unwrap()]).0, 0);
     let (code, _, err) = run(&[
-        "eval", "--rollouts", r.to_str().unwrap(), "--grid", big.to_str().unwrap(),
-        "--max-file-mb", "1", "--out", out.to_str().unwrap(),
+        "eval",
+        "--rollouts",
+        r.to_str().unwrap(),
+        "--grid",
+        big.to_str().unwrap(),
+        "--max-file-mb",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
     ]);
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("big.json") && err.contains("cap"), "{err}");
     let pano = tmp.path().join("pano");
     let (code, _, err) = run(&[
-        "panoramas", "--sizes", big.to_str().unwrap(), "--max-file-mb", "1", "--out",
+        "panoramas",
+        "--sizes",
+        big.to_str().unwrap(),
+        "--max-file-mb",
+        "1",
+        "--out",
         pano.to_str().unwrap(),
     ]);
     assert_eq!(code, 1, "{err}");
@@ -722,11 +754,19 @@ fn unbounded_or_special_inputs_are_refused_by_name() {
     npy.resize(2 << 20, 0);
     std::fs::write(layouts.join("FloorPlan8-layout.npy"), npy).unwrap();
     let (code, _, err) = run(&[
-        "panoramas", "--layouts", layouts.to_str().unwrap(), "--max-file-mb", "1", "--out",
+        "panoramas",
+        "--layouts",
+        layouts.to_str().unwrap(),
+        "--max-file-mb",
+        "1",
+        "--out",
         pano.to_str().unwrap(),
     ]);
     assert_eq!(code, 3, "{err}");
-    assert!(err.contains("FloorPlan8-layout.npy") && err.contains("cap"), "{err}");
+    assert!(
+        err.contains("FloorPlan8-layout.npy") && err.contains("cap"),
+        "{err}"
+    );
 }
 
 /// Kind 14: a folder under --data that is not a split is named, not
@@ -738,7 +778,10 @@ fn folders_that_are_not_splits_are_named() {
     let out = tempfile::tempdir().unwrap();
     let (code, err) = labels(data.path(), out.path(), &[]);
     assert_eq!(code, 0, "{err}");
-    assert!(err.contains("not read") && err.contains("valid_sene"), "{err}");
+    assert!(
+        err.contains("not read") && err.contains("valid_sene"),
+        "{err}"
+    );
 }
 
 /// Kind 1: an input that is one of OUT's own table folders is never
@@ -755,7 +798,10 @@ fn an_input_inside_a_table_folder_of_out_is_refused() {
     let before = tree(&episodes);
     let (code, err) = labels(&episodes, out.path(), &[]);
     assert_eq!(code, 1, "{err}");
-    assert!(err.contains("overlap") && err.contains("never writes"), "{err}");
+    assert!(
+        err.contains("overlap") && err.contains("never writes"),
+        "{err}"
+    );
     assert_eq!(tree(&episodes), before, "the user's episodes are intact");
 }
 
@@ -781,7 +827,10 @@ fn a_pipeline_that_writes_onto_an_input_or_reads_ahead_is_refused() {
         "{head}[[stage]]\nrun = \"labels\"\ndata = \"${{data}}\"\nout = \"${{out}}\"\npanoramas = \"${{out}}/panoramas\"\n\
          [[stage]]\nrun = \"panoramas\"\ndata = \"${{data}}\"\nlayouts = \"${{layouts}}\"\nout = \"${{out}}\"\n"
     );
-    for (text, want) in [(onto, "inside the --layouts"), (ahead, "which stage 'panoramas' writes later")] {
+    for (text, want) in [
+        (onto, "inside the --layouts"),
+        (ahead, "which stage 'panoramas' writes later"),
+    ] {
         let p = tmp.path().join("p.toml");
         std::fs::write(&p, text).unwrap();
         let (code, _, err) = run(&["run", "-q", p.to_str().unwrap()]);
@@ -802,7 +851,14 @@ fn wrong_inputs_are_found_before_anything_is_written() {
     // A layouts folder without layouts: one error, not one per episode.
     let empty = tmp.path().join("empty");
     std::fs::create_dir_all(&empty).unwrap();
-    let (code, _, err) = run(&["panoramas", "-q", "--layouts", empty.to_str().unwrap(), "--out", o]);
+    let (code, _, err) = run(&[
+        "panoramas",
+        "-q",
+        "--layouts",
+        empty.to_str().unwrap(),
+        "--out",
+        o,
+    ]);
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("holds no FloorPlanN-layout.npy"), "{err}");
     assert_eq!(err.matches("bad_layout").count(), 0, "{err}");
@@ -812,10 +868,22 @@ fn wrong_inputs_are_found_before_anything_is_written() {
     let set_data = format!("data={}", missing.display());
     let set_out = format!("out={o}");
     let file = root().join("pipelines/fixture.toml");
-    let (code, _, err) = run(&["run", "-q", file.to_str().unwrap(), "--set", &set_data, "--set", &set_out]);
+    let (code, _, err) = run(&[
+        "run",
+        "-q",
+        file.to_str().unwrap(),
+        "--set",
+        &set_data,
+        "--set",
+        &set_out,
+    ]);
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("no such file or folder"), "{err}");
-    assert!(!out.exists(), "nothing was written: {:?}", std::fs::read_dir(&out).ok().map(|d| d.count()));
+    assert!(
+        !out.exists(),
+        "nothing was written: {:?}",
+        std::fs::read_dir(&out).ok().map(|d| d.count())
+    );
 }
 
 /// Kind 7: panoramas of other episodes: each episode without views is
@@ -826,25 +894,43 @@ fn panoramas_of_other_episodes_are_named_and_a_folder_of_none_refused() {
     let pano_out = tmp.path().join("p");
     // Panoramas of valid_unseen only.
     let (code, _, err) = run(&[
-        "panoramas", "-q", "--splits", "valid_unseen", "--out", pano_out.to_str().unwrap(),
+        "panoramas",
+        "-q",
+        "--splits",
+        "valid_unseen",
+        "--out",
+        pano_out.to_str().unwrap(),
     ]);
     assert_eq!(code, 0, "{err}");
     let pano = pano_out.join("panoramas");
     let out = tmp.path().join("o");
-    let (code, err) = labels(&fixture_data(), &out, &["--panoramas", pano.to_str().unwrap()]);
+    let (code, err) = labels(
+        &fixture_data(),
+        &out,
+        &["--panoramas", pano.to_str().unwrap()],
+    );
     assert_eq!(code, 3, "{err}");
     assert_eq!(err.matches(": no_panorama:").count(), 2, "{err}");
     let (code, err) = labels(
         &fixture_data(),
         &tmp.path().join("o2"),
-        &["--panoramas", pano.to_str().unwrap(), "--splits", "valid_seen"],
+        &[
+            "--panoramas",
+            pano.to_str().unwrap(),
+            "--splits",
+            "valid_seen",
+        ],
     );
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("no views of any of the 2 episodes"), "{err}");
     assert!(!tmp.path().join("o2/examples").exists());
     // The wrong folder says which one was expected.
     for wrong in [pano_out.clone(), out.join("steps")] {
-        let (code, err) = labels(&fixture_data(), &tmp.path().join("o3"), &["--panoramas", wrong.to_str().unwrap()]);
+        let (code, err) = labels(
+            &fixture_data(),
+            &tmp.path().join("o3"),
+            &["--panoramas", wrong.to_str().unwrap()],
+        );
         assert_eq!(code, 1, "{err}");
         assert!(err.contains("usually OUT/panoramas"), "{err}");
     }
@@ -866,7 +952,10 @@ fn doubling_variables_are_bounded() {
     std::fs::write(&p, text).unwrap();
     let (code, _, err) = run(&["run", "-q", p.to_str().unwrap()]);
     assert_eq!(code, 1, "{err}");
-    assert!(err.contains("more than 65536 bytes") && err.contains("p.toml"), "{err}");
+    assert!(
+        err.contains("more than 65536 bytes") && err.contains("p.toml"),
+        "{err}"
+    );
 }
 
 /// Kind 5: an episode edited behind a symlinked split folder reruns the
@@ -902,7 +991,10 @@ fn an_episode_edited_behind_a_symlink_reruns_its_stage() {
     std::fs::write(&ep, edited_text).unwrap();
     let (code, table, err) = run(&["run", "-q", p.to_str().unwrap()]);
     assert_eq!(code, 0, "{err}");
-    assert!(!table.contains("up to date"), "the edit behind the link was seen:\n{table}");
+    assert!(
+        !table.contains("up to date"),
+        "the edit behind the link was seen:\n{table}"
+    );
 }
 
 /// Kind 3: a table folder replaced whole never takes a user's file with it.
@@ -915,7 +1007,10 @@ fn a_users_file_in_a_table_folder_stops_the_commit() {
     std::fs::write(&mine, "mine").unwrap();
     let (code, err) = labels(&fixture_data(), out.path(), &[]);
     assert_eq!(code, 1, "{err}");
-    assert!(err.contains("my_analysis.csv") && err.contains("not written by alfred-prep"), "{err}");
+    assert!(
+        err.contains("my_analysis.csv") && err.contains("not written by alfred-prep"),
+        "{err}"
+    );
     assert_eq!(std::fs::read(&mine).unwrap(), b"mine");
 }
 
@@ -930,7 +1025,12 @@ fn file_outputs_never_replace_a_users_files() {
     let shard = common::shards(&out.join("steps"))[0].clone();
     let before = std::fs::read(&shard).unwrap();
     let (code, _, err) = run(&[
-        "show", "--task-id", "trial_T20190909_002950_338362", "--t", "3", "--out",
+        "show",
+        "--task-id",
+        "trial_T20190909_002950_338362",
+        "--t",
+        "3",
+        "--out",
         shard.to_str().unwrap(),
     ]);
     assert_eq!(code, 1, "{err}");
@@ -940,14 +1040,43 @@ fn file_outputs_never_replace_a_users_files() {
     let r = tmp.path().join("r.jsonl");
     assert_eq!(run(&["rollouts", "--out", r.to_str().unwrap()]).0, 0);
     std::fs::write(out.join("metrics.md"), "my notes").unwrap();
-    let (code, _, err) = run(&["eval", "--rollouts", r.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let (code, _, err) = run(&[
+        "eval",
+        "--rollouts",
+        r.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert_eq!(code, 1, "{err}");
-    assert!(err.contains("metrics.md") && err.contains("not written by alfred-prep"), "{err}");
+    assert!(
+        err.contains("metrics.md") && err.contains("not written by alfred-prep"),
+        "{err}"
+    );
     assert_eq!(std::fs::read(out.join("metrics.md")).unwrap(), b"my notes");
     // Its own files it replaces.
     std::fs::remove_file(out.join("metrics.md")).unwrap();
-    assert_eq!(run(&["eval", "--rollouts", r.to_str().unwrap(), "--out", out.to_str().unwrap()]).0, 0);
-    assert_eq!(run(&["eval", "--rollouts", r.to_str().unwrap(), "--out", out.to_str().unwrap()]).0, 0);
+    assert_eq!(
+        run(&[
+            "eval",
+            "--rollouts",
+            r.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap()
+        ])
+        .0,
+        0
+    );
+    assert_eq!(
+        run(&[
+            "eval",
+            "--rollouts",
+            r.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap()
+        ])
+        .0,
+        0
+    );
 }
 
 /// Kinds 12 and 14: a trial folder name near the file-name limit gets a
@@ -970,7 +1099,16 @@ fn long_trial_names_and_frames_switched_off() {
     let out = tempfile::tempdir().unwrap();
     let o = out.path().to_str().unwrap();
     let d = data.path().to_str().unwrap();
-    let (code, _, err) = run(&["panoramas", "-q", "--data", d, "--out", o, "--frames", "mcap"]);
+    let (code, _, err) = run(&[
+        "panoramas",
+        "-q",
+        "--data",
+        d,
+        "--out",
+        o,
+        "--frames",
+        "mcap",
+    ]);
     assert_eq!(code, 0, "{err}");
     let names: Vec<String> = std::fs::read_dir(out.path().join("frames/valid_seen"))
         .unwrap()
@@ -978,7 +1116,10 @@ fn long_trial_names_and_frames_switched_off() {
         .collect();
     assert_eq!(names.len(), 3, "{names:?}");
     assert!(names.iter().all(|n| n.len() < 200), "{names:?}");
-    assert!(names.iter().any(|n| n.starts_with("trial_xxxx")), "{names:?}");
+    assert!(
+        names.iter().any(|n| n.starts_with("trial_xxxx")),
+        "{names:?}"
+    );
     let (code, _, err) = run(&["panoramas", "-q", "--data", d, "--out", o]);
     assert_eq!(code, 0, "{err}");
     let left = std::fs::read_dir(out.path().join("frames"))

@@ -215,7 +215,11 @@ fn no_stage_names_another() {
             }
         }
     }
-    assert!(bad.is_empty(), "stages that name another:\n{}", bad.join("\n"));
+    assert!(
+        bad.is_empty(),
+        "stages that name another:\n{}",
+        bad.join("\n")
+    );
 }
 
 #[test]

@@ -51,15 +51,15 @@ fn eval_successes(rollouts: &Path, out: &Path) -> u64 {
         out.to_str().unwrap(),
     ]);
     assert_eq!(code, 0, "{err}");
-    let m: Value = serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap();
+    let m: Value =
+        serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap();
     m["sets"][0]["splits"]
         .as_object()
         .unwrap()
         .values()
         .map(|s| {
             let o = &s["overall"];
-            (o["nav_sr"].as_f64().unwrap() * o["n"]["nav_subgoal"].as_f64().unwrap()).round()
-                as u64
+            (o["nav_sr"].as_f64().unwrap() * o["n"]["nav_subgoal"].as_f64().unwrap()).round() as u64
         })
         .sum()
 }
@@ -105,7 +105,10 @@ fn the_protocol_with_a_scripted_agent() {
     let obs: Vec<&Value> = msgs.iter().filter(|m| m["type"] == "observe").collect();
     assert_eq!(obs[0]["t"], 0);
     assert!(obs[0]["last_action"].is_null() && obs[0]["last_action_ok"].is_null());
-    assert!(obs[0].get("goal").is_none(), "the goal is revealed only on request");
+    assert!(
+        obs[0].get("goal").is_none(),
+        "the goal is revealed only on request"
+    );
     assert_eq!(obs[1]["last_action"], "MoveAhead_25");
     assert!(obs[1]["last_action_ok"].is_boolean());
     let n_tokens = obs[0]["token_vec"].as_array().unwrap().len();
@@ -170,11 +173,21 @@ fn an_agent_that_exits_hangs_or_writes_garbage_ends_the_run() {
         let out = tmp.path().join(format!("{}.jsonl", &mode[..4]));
         let (code, err) = navigate(
             &out,
-            &["--agent", &agent(mode, &log), "--agent-timeout", timeout, "--jobs", "1"],
+            &[
+                "--agent",
+                &agent(mode, &log),
+                "--agent-timeout",
+                timeout,
+                "--jobs",
+                "1",
+            ],
         );
         assert_eq!(code, 1, "{mode}: {err}");
         assert!(err.contains(want), "{mode}: {err}");
-        assert!(err.contains("repeat 0 subgoal 0, step 1"), "{mode} names the unit: {err}");
+        assert!(
+            err.contains("repeat 0 subgoal 0, step 1"),
+            "{mode} names the unit: {err}"
+        );
         assert!(!out.exists(), "{mode}: nothing half-written");
         match mode {
             "exit:2" => assert!(err.contains("exiting on purpose"), "{err}"),
@@ -195,8 +208,16 @@ fn built_in_policies_are_scored_by_eval_alike_and_deterministic() {
         let seen = summary_successes(&err);
         let (code, _) = navigate(&b, &["--policy", policy, "--jobs", "2"]);
         assert_eq!(code, 0);
-        assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap(), "{policy}");
-        assert_eq!(eval_successes(&a, &tmp.path().join("eval")), seen, "{policy}");
+        assert_eq!(
+            std::fs::read(&a).unwrap(),
+            std::fs::read(&b).unwrap(),
+            "{policy}"
+        );
+        assert_eq!(
+            eval_successes(&a, &tmp.path().join("eval")),
+            seen,
+            "{policy}"
+        );
         if policy == "follow-goal" {
             // The oracle reaches most goals, and knows the angle exactly.
             let units = std::fs::read_to_string(&a).unwrap().lines().count() as u64;
@@ -216,17 +237,33 @@ fn the_first_observation_holds_the_steps_tables_tokens() {
     let (code, _, err) = run(&["panoramas", "-q", "--out", o]);
     assert_eq!(code, 0, "{err}");
     let pano = out.join("panoramas");
-    let (code, _, err) = run(&["labels", "-q", "--out", o, "--panoramas", pano.to_str().unwrap()]);
+    let (code, _, err) = run(&[
+        "labels",
+        "-q",
+        "--out",
+        o,
+        "--panoramas",
+        pano.to_str().unwrap(),
+    ]);
     assert_eq!(code, 0, "{err}");
     let steps = concat(&read_table(&out.join("steps")));
     let task = steps.column_by_name("task_id").unwrap().as_string::<i32>();
-    let t = steps.column_by_name("t").unwrap().as_primitive::<Int32Type>();
+    let t = steps
+        .column_by_name("t")
+        .unwrap()
+        .as_primitive::<Int32Type>();
     let vecs = steps.column_by_name("token_vec").unwrap().as_list::<i32>();
     let mut table: HashMap<(String, i32), Vec<f32>> = HashMap::new();
     for i in 0..steps.num_rows() {
         let row = vecs.value(i);
-        let vals = row.as_fixed_size_list().values().as_primitive::<Float32Type>();
-        table.insert((task.value(i).to_string(), t.value(i)), vals.values().to_vec());
+        let vals = row
+            .as_fixed_size_list()
+            .values()
+            .as_primitive::<Float32Type>();
+        table.insert(
+            (task.value(i).to_string(), t.value(i)),
+            vals.values().to_vec(),
+        );
     }
     // The expert's first step of each subgoal: the start of its unit.
     let log = tmp.path().join("log.jsonl");
@@ -235,9 +272,18 @@ fn the_first_observation_holds_the_steps_tables_tokens() {
     assert_eq!(code, 0, "{err}");
     let msgs = messages(&log);
     let subgoals = concat(&read_table(&out.join("subgoals")));
-    let sg_task = subgoals.column_by_name("task_id").unwrap().as_string::<i32>();
-    let sg_k = subgoals.column_by_name("high_idx").unwrap().as_primitive::<Int32Type>();
-    let sg_start = subgoals.column_by_name("start_t").unwrap().as_primitive::<Int32Type>();
+    let sg_task = subgoals
+        .column_by_name("task_id")
+        .unwrap()
+        .as_string::<i32>();
+    let sg_k = subgoals
+        .column_by_name("high_idx")
+        .unwrap()
+        .as_primitive::<Int32Type>();
+    let sg_start = subgoals
+        .column_by_name("start_t")
+        .unwrap()
+        .as_primitive::<Int32Type>();
     let mut start_of: HashMap<(String, i64), i32> = HashMap::new();
     for i in 0..subgoals.num_rows() {
         start_of.insert(
@@ -258,7 +304,12 @@ fn the_first_observation_holds_the_steps_tables_tokens() {
             .as_array()
             .unwrap()
             .iter()
-            .flat_map(|v| v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32))
+            .flat_map(|v| {
+                v.as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|x| x.as_f64().unwrap() as f32)
+            })
             .collect();
         assert_eq!(&got, want);
         checked += 1;

@@ -570,7 +570,10 @@ fn a_changed_read_limit_reruns_every_stage_that_reads_episodes() {
     let st = statuses(&table);
     assert_eq!(st.len(), 7, "{table}");
     for (stage, status) in &st {
-        assert_ne!(status, "up to date", "{stage} after --max-file-mb 1:\n{table}");
+        assert_ne!(
+            status, "up to date",
+            "{stage} after --max-file-mb 1:\n{table}"
+        );
     }
     assert_eq!(code, 3, "the 2 MB episode is rejected now:\n{table}\n{err}");
     assert!(err.contains("too_large"), "{err}");

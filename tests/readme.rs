@@ -114,7 +114,14 @@ fn every_command_of_the_readme_runs() {
     }
     assert!(ran >= 10, "only {ran} commands ran");
     // What they wrote is what the README says.
-    for f in ["examples", "steps", "panoramas", "show.png", "metrics.md", "sizes.json"] {
+    for f in [
+        "examples",
+        "steps",
+        "panoramas",
+        "show.png",
+        "metrics.md",
+        "sizes.json",
+    ] {
         assert!(out.join(f).exists(), "{f} missing");
     }
     if let Ok(python) = std::env::var("ALFRED_PREP_PYTHON") {
@@ -174,7 +181,9 @@ fn the_repository_stands_alone() {
                     .trim_start_matches('#')
                     .starts_with(|c: char| c.is_ascii_digit())
             });
-            let spec_word = line.split(|c: char| !c.is_alphanumeric()).any(|w| w == spec);
+            let spec_word = line
+                .split(|c: char| !c.is_alphanumeric())
+                .any(|w| w == spec);
             if line.contains(&outside) || spec_word || issue {
                 bad.push(format!("{}:{}: {line}", f.display(), n + 1));
             }

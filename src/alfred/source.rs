@@ -265,9 +265,7 @@ pub fn open_regular(path: &Path, cap: u64) -> Result<(std::fs::File, u64), ReadE
         .custom_flags(O_NONBLOCK)
         .open(path)
         .map_err(ReadError::Open)?;
-    let meta = file
-        .metadata()
-        .map_err(ReadError::Stat)?;
+    let meta = file.metadata().map_err(ReadError::Stat)?;
     if !meta.is_file() {
         let what = if meta.is_dir() {
             "a folder"

@@ -4,8 +4,8 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use alfred_prep::stages::eval::EvalConfig;
 use alfred_prep::pipeline::stage::{Stage, StageCtx};
+use alfred_prep::stages::eval::EvalConfig;
 
 use super::{StageArgs, Workers};
 

@@ -4,8 +4,8 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use alfred_prep::stages::labels::LabelsConfig;
 use alfred_prep::pipeline::stage::{Stage, StageCtx};
+use alfred_prep::stages::labels::LabelsConfig;
 
 use super::{Sharding, StageArgs, Workers};
 

@@ -5,10 +5,10 @@ use std::path::PathBuf;
 use clap::{Args, ValueEnum};
 
 use alfred_prep::detect::DetectorKind;
-use alfred_prep::stages::panoramas::{PanoramasConfig, Steps};
 use alfred_prep::pipeline::stage::{Stage, StageCtx};
 use alfred_prep::render::RendererKind;
 use alfred_prep::scene::sizes::SizeTable;
+use alfred_prep::stages::panoramas::{PanoramasConfig, Steps};
 
 use super::{Sharding, StageArgs, Workers};
 

@@ -5,8 +5,8 @@ use std::path::PathBuf;
 use clap::Args;
 
 use alfred_prep::eval::rollout::Mode;
-use alfred_prep::stages::rollouts::{Policy, RolloutsConfig};
 use alfred_prep::pipeline::stage::{Stage, StageCtx};
+use alfred_prep::stages::rollouts::{Policy, RolloutsConfig};
 
 use super::{comma_list, Sharding, StageArgs, Workers};
 

@@ -4,9 +4,9 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use alfred_prep::stages::show::ShowConfig;
 use alfred_prep::pipeline::stage::{Stage, StageCtx};
 use alfred_prep::scene::sizes::SizeTable;
+use alfred_prep::stages::show::ShowConfig;
 
 use super::StageArgs;
 

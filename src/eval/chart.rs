@@ -167,7 +167,14 @@ pub fn noise_png(sets: &[(String, SetAcc)]) -> Option<Vec<u8>> {
     }
     for (noise, _) in &points {
         let x = left + (noise / max_noise * plot_w as f64).round() as i64;
-        text(&mut img, x - 6, bottom + 8, &format!("{noise:.0}"), 1, [0, 0, 0]);
+        text(
+            &mut img,
+            x - 6,
+            bottom + 8,
+            &format!("{noise:.0}"),
+            1,
+            [0, 0, 0],
+        );
     }
     let mut splits: Vec<&String> = points.iter().flat_map(|(_, s)| s.overall.keys()).collect();
     splits.sort();

@@ -323,7 +323,7 @@ pub fn metrics_markdown(sets: &[(String, SetAcc)]) -> String {
             vec!["---"; header.len()].join("|")
         );
         for (name, s) in sets {
-        let name = &md_cell(name);
+            let name = &md_cell(name);
             let mut row = vec![name.clone()];
             for sp in &splits {
                 let e = s.overall.get(sp).and_then(Acc::goal_error);
@@ -333,10 +333,10 @@ pub fn metrics_markdown(sets: &[(String, SetAcc)]) -> String {
             md += &format!("| {} |\n", row.join(" | "));
         }
     }
-    if sets
-        .iter()
-        .any(|(n, s)| super::chart::follower_noise(n).is_some() || s.overall.values().any(|a| a.goal_error().is_some()))
-    {
+    if sets.iter().any(|(n, s)| {
+        super::chart::follower_noise(n).is_some()
+            || s.overall.values().any(|a| a.goal_error().is_some())
+    }) {
         md += PAPER_ROWS;
     }
     md += "\n## Per task type\n\n| Rollouts | Split | Task type | Action F1 | Nav SR | SR | GC | PLW-SR | PLW-GC |\n|---|---|---|---|---|---|---|---|---|\n";

@@ -211,7 +211,11 @@ fn record(w: Line) -> Result<Rollout, LineError> {
     let set = |v: Option<Vec<String>>| v.unwrap_or_default().into_iter().collect();
     let final_state = w.final_state.map(|f| FinalState {
         objects: f.objects,
-        inventory: f.inventory_objects.into_iter().map(|o| o.object_id).collect(),
+        inventory: f
+            .inventory_objects
+            .into_iter()
+            .map(|o| o.object_id)
+            .collect(),
         heated: set(w.heated),
         cooled: set(w.cooled),
         cleaned: set(w.cleaned),

@@ -259,9 +259,15 @@ mod tests {
     fn a_shard_never_holds_two_splits() {
         let dir = tempfile::tempdir().unwrap();
         let mut w = ShardedWriter::new(dir.path(), "t", schema(), 10).unwrap();
-        for (ep, split) in ["train", "train", "valid_seen", "valid_unseen", "valid_unseen"]
-            .iter()
-            .enumerate()
+        for (ep, split) in [
+            "train",
+            "train",
+            "valid_seen",
+            "valid_unseen",
+            "valid_unseen",
+        ]
+        .iter()
+        .enumerate()
         {
             let batch = RecordBatch::try_new(
                 schema(),

@@ -479,9 +479,20 @@ mod tests {
         // Immediate stop: scored at the start only for the first subgoal.
         let near = pose(3, 0, 90, 30);
         let mut f = DistanceField::new(&l, (4, 0, 1));
-        assert!(replay_nav_unit(near, &[], true, &walk, &mut f, &goal).0.success);
-        assert_eq!(replay_nav_unit(near, &[], true, &walk, &mut f, &goal).0.pl, 1);
-        assert!(!replay_nav_unit(near, &[], false, &walk, &mut f, &goal).0.success);
+        assert!(
+            replay_nav_unit(near, &[], true, &walk, &mut f, &goal)
+                .0
+                .success
+        );
+        assert_eq!(
+            replay_nav_unit(near, &[], true, &walk, &mut f, &goal).0.pl,
+            1
+        );
+        assert!(
+            !replay_nav_unit(near, &[], false, &walk, &mut f, &goal)
+                .0
+                .success
+        );
         // A look beyond 60 fails and leaves the horizon.
         let low = pose(2, 0, 90, 60);
         let mut f = DistanceField::new(&l, (4, 0, 1));

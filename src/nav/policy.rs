@@ -229,10 +229,19 @@ mod tests {
             Policy::parse("random:seed=3").unwrap(),
             Policy::Random { seed: 3 }
         );
-        for bad in ["fly", "random:noise=3", "follow-goal:noise=x", "follow-goal:noise=-1"] {
+        for bad in [
+            "fly",
+            "random:noise=3",
+            "follow-goal:noise=x",
+            "follow-goal:noise=-1",
+        ] {
             assert!(Policy::parse(bad).is_err(), "{bad}");
         }
-        for s in ["follow-goal", "follow-goal:noise=15,seed=2", "random:seed=0"] {
+        for s in [
+            "follow-goal",
+            "follow-goal:noise=15,seed=2",
+            "random:seed=0",
+        ] {
             assert_eq!(Policy::parse(s).unwrap().to_string(), s);
         }
     }
@@ -241,8 +250,14 @@ mod tests {
     fn the_follower_turns_towards_the_goal_and_walks() {
         let p = Policy::parse("follow-goal").unwrap();
         let mut rng = p.rng("u");
-        assert_eq!(p.choose(&truth(90.0), &mut rng).0, Some(Action::RotateRight));
-        assert_eq!(p.choose(&truth(-60.0), &mut rng).0, Some(Action::RotateLeft));
+        assert_eq!(
+            p.choose(&truth(90.0), &mut rng).0,
+            Some(Action::RotateRight)
+        );
+        assert_eq!(
+            p.choose(&truth(-60.0), &mut rng).0,
+            Some(Action::RotateLeft)
+        );
         assert_eq!(p.choose(&truth(30.0), &mut rng).0, Some(Action::MoveAhead));
         // Its estimate is the true angle without noise.
         let [s, c] = p.choose(&truth(30.0), &mut rng).1.unwrap();
@@ -254,7 +269,10 @@ mod tests {
             horizon_off_deg: v,
             ..truth(0.0)
         };
-        assert_eq!(p.choose(&on(-90.0, 15), &mut rng).0, Some(Action::RotateLeft));
+        assert_eq!(
+            p.choose(&on(-90.0, 15), &mut rng).0,
+            Some(Action::RotateLeft)
+        );
         assert_eq!(p.choose(&on(0.0, 15), &mut rng).0, Some(Action::LookDown));
         assert_eq!(p.choose(&on(0.0, -15), &mut rng).0, Some(Action::LookUp));
         assert_eq!(p.choose(&on(0.0, 0), &mut rng).0, None);

@@ -15,10 +15,10 @@ use crate::alfred::task::TaskFilter;
 use crate::alfred::traj::{Parsed, Rejection};
 use crate::io::manifest;
 use crate::io::parquet::OutputFile;
-use crate::pipeline::StageError;
 use crate::pipeline::report::RunReport;
 use crate::pipeline::shard;
 use crate::pipeline::stage::{Stage, StageCtx};
+use crate::pipeline::StageError;
 
 /// What a worker made of one episode file.
 pub struct Read<W> {
@@ -181,7 +181,8 @@ impl<'a> Episodes<'a> {
         mut sink: impl FnMut(Claimed<'_, W>, &mut RunReport) -> Result<(), StageError>,
     ) -> Result<&'e [EpisodeRef], StageError> {
         let keep = self.keep;
-        let (range, mut first) = shard::select(all, ctx.shard, ctx.jobs, self.cap, &move |p| keep.keeps(p));
+        let (range, mut first) =
+            shard::select(all, ctx.shard, ctx.jobs, self.cap, &move |p| keep.keeps(p));
         let refs = &all[range];
         let pb = crate::pipeline::progress::bar(refs.len() as u64, self.name, ctx.progress);
         let mut index = 0usize;

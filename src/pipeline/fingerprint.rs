@@ -133,10 +133,11 @@ pub fn shard_records(
             problems.push(format!("shard {sh}: not run or not finished"));
             continue;
         };
-        let same_flags = rec.inputs_json.get("config").is_some_and(|c| {
-            without_inputs(c, &recorded_input_paths(&rec))
-                == config
-        }) && rec.inputs_json.get("out") == Some(&json!(spec.stage.out()));
+        let same_flags = rec
+            .inputs_json
+            .get("config")
+            .is_some_and(|c| without_inputs(c, &recorded_input_paths(&rec)) == config)
+            && rec.inputs_json.get("out") == Some(&json!(spec.stage.out()));
         if !same_flags {
             problems.push(format!("shard {sh}: made with other flags"));
             continue;

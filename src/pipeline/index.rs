@@ -61,4 +61,3 @@ pub fn index_episodes(
         expert_cells,
     })
 }
-

@@ -15,12 +15,12 @@ use std::time::Instant;
 use anyhow::{anyhow, bail, Context};
 use serde_json::{json, Value};
 
+use crate::io::outdir::{overlap, Overlap};
 use crate::io::{manifest, write_atomic_in};
 use crate::pipeline::fingerprint::{shard_records, Fingerprints};
 use crate::pipeline::lock::{clear_leftovers, lock_output, state_tmp};
 use crate::pipeline::plan::{Commands, Pipeline, StageSpec};
 use crate::pipeline::report::{EXIT_FAILURE, EXIT_OK};
-use crate::io::outdir::{overlap, Overlap};
 use crate::pipeline::stage::{check, check_inputs, MergeBy, Outcome, StageCtx};
 use crate::pipeline::state::{merge_entries, record_path, written, Record, WrittenFile};
 

@@ -273,9 +273,8 @@ pub fn check_inputs(stage: &dyn Stage, made: &dyn Fn(&Path) -> bool) -> anyhow::
             "--layouts" => {
                 let has_layout = std::fs::read_dir(input)
                     .map(|rd| {
-                        rd.flatten().any(|e| {
-                            e.file_name().to_string_lossy().ends_with("-layout.npy")
-                        })
+                        rd.flatten()
+                            .any(|e| e.file_name().to_string_lossy().ends_with("-layout.npy"))
                     })
                     .unwrap_or(false);
                 if !has_layout {

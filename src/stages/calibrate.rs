@@ -7,15 +7,15 @@ use std::path::PathBuf;
 use crate::alfred::source::{read_episode_full, EpisodeRef};
 use crate::alfred::traj::{Episode, Parsed, Reason, Rejection};
 use crate::detect::oracle::OracleDetector;
-use crate::io::write_atomic;
-use crate::pipeline::driver::{Episodes, Keep, Read};
 use crate::fit::fidelity::{
     fidelity_markdown, fidelity_samples, fit, fit_put_rules, fit_slice_rules, held_detections,
     refine, rule_samples, size_samples, ClassSamples, FidelitySample,
 };
-use crate::pipeline::StageError;
+use crate::io::write_atomic;
+use crate::pipeline::driver::{Episodes, Keep, Read};
 use crate::pipeline::report::RunReport;
 use crate::pipeline::stage::StageCtx;
+use crate::pipeline::StageError;
 use crate::render::proxy::ProxyRenderer;
 use crate::scene::sizes::SizeTable;
 use crate::scene::{assemble, FloorPlans, Scene};
@@ -148,7 +148,10 @@ pub fn run(
         STATE_PASSES
     );
     let mut table = fit(samples, 3, source);
-    let plans = FloorPlans::new(&cfg.layouts, crate::alfred::source::cap_bytes(cfg.max_file_mb));
+    let plans = FloorPlans::new(
+        &cfg.layouts,
+        crate::alfred::source::cap_bytes(cfg.max_file_mb),
+    );
     let fidelity =
         |all: &[EpisodeRef], table: &SizeTable, on: &Episodes, report: &mut RunReport| {
             over_scenes(on, all, ctx, report, &plans, table, |ep, scene| {

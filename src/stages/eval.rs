@@ -20,9 +20,9 @@ use crate::io::{manifest, outdir::Staging, IoError};
 use crate::nav::{replay_nav_unit, walkable, DistanceField};
 use crate::pipeline::driver::manifest_entry;
 use crate::pipeline::index::index_episodes;
-use crate::pipeline::StageError;
 use crate::pipeline::report::{RejectedInput, RunReport};
 use crate::pipeline::stage::{Outcome, StageConfig, StageCtx};
+use crate::pipeline::StageError;
 use crate::replay::{goal_poses, replay, subgoal_spans};
 use crate::schema;
 
@@ -384,21 +384,20 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
             end += 1;
         }
         let fp = nav_jobs[g].floor_plan.clone();
-        let entry =
-            layouts
-                .entry(fp.clone())
-                .or_insert_with(|| match Layout::load(&cfg.layouts, &fp, cap) {
-                    Ok(l) => {
-                        let extra = index.expert_cells.get(&fp).into_iter().flatten().copied();
-                        let grid = extra_cells.get(&fp).into_iter().flatten().copied();
-                        let w = walkable(&l, extra.chain(grid));
-                        Some((l, w))
-                    }
-                    Err(e) => {
-                        eprintln!("alfred-prep: {e}");
-                        None
-                    }
-                });
+        let entry = layouts.entry(fp.clone()).or_insert_with(|| {
+            match Layout::load(&cfg.layouts, &fp, cap) {
+                Ok(l) => {
+                    let extra = index.expert_cells.get(&fp).into_iter().flatten().copied();
+                    let grid = extra_cells.get(&fp).into_iter().flatten().copied();
+                    let w = walkable(&l, extra.chain(grid));
+                    Some((l, w))
+                }
+                Err(e) => {
+                    eprintln!("alfred-prep: {e}");
+                    None
+                }
+            }
+        });
         match entry {
             Some((layout, walk)) => {
                 let mut field = DistanceField::new(layout, nav_jobs[g].target);
@@ -420,7 +419,12 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
                     score::fill_nav(&mut rows[job.row], score::expert_pl(ep, k), &o);
                     if !r.goal_pred.is_empty() {
                         let goal_pose = goal_poses(ep, &poses, last)[k];
-                        score::fill_goal_error(&mut rows[job.row], &r.goal_pred, &visited, &goal_pose);
+                        score::fill_goal_error(
+                            &mut rows[job.row],
+                            &r.goal_pred,
+                            &visited,
+                            &goal_pose,
+                        );
                     }
                 }
             }

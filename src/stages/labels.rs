@@ -13,10 +13,10 @@ use crate::io::{outdir::Staging, IoError};
 use crate::labels::tokens::PanoramaIndex;
 use crate::labels::{episode_labels, episode_row_batch, EpisodeLabels, EpisodeRow};
 use crate::pipeline::driver::{manifest_entry, publish, Read, Source};
-use crate::pipeline::StageError;
 use crate::pipeline::report::RunReport;
 use crate::pipeline::shard;
 use crate::pipeline::stage::{Outcome, StageConfig, StageCtx};
+use crate::pipeline::StageError;
 use crate::schema;
 
 /// The tables this stage owns under `OUT` (`examples` only with
@@ -141,11 +141,7 @@ enum Work {
     Failed(IoError),
 }
 
-fn work(
-    r: &EpisodeRef,
-    source: &Source,
-    panoramas: Option<&PanoramaIndex>,
-) -> Read<Work> {
+fn work(r: &EpisodeRef, source: &Source, panoramas: Option<&PanoramaIndex>) -> Read<Work> {
     let task = &source.task;
     let ep = match read_episode(r, source.cap()) {
         Err(e) => return Read::invalid(e, Work::Skipped(None)),

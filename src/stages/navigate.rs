@@ -109,8 +109,10 @@ impl StageConfig for NavigateConfig {
     const SHARDABLE: bool = true;
     const MERGE_BY: MergeBy = MergeBy::Concatenate;
     const ONE_FILE: bool = true;
-    const OUTPUTS: &'static [(&'static str, &'static str)] =
-        &[("", "JSON Lines rollouts of the closed loop: score with eval")];
+    const OUTPUTS: &'static [(&'static str, &'static str)] = &[(
+        "",
+        "JSON Lines rollouts of the closed loop: score with eval",
+    )];
 
     fn inputs(&self) -> Vec<(&'static str, &Path)> {
         let mut v = vec![
@@ -346,6 +348,9 @@ impl Unit<'_> {
     }
 }
 
+/// The walkable cells of one floor plan, shared by its units.
+type Grid = Arc<HashSet<(i32, i32)>>;
+
 /// What an episode's worker needs beside the episode.
 struct World<'a> {
     cfg: &'a NavigateConfig,
@@ -353,7 +358,7 @@ struct World<'a> {
     detector: Box<dyn Detector>,
     sizes: SizeTable,
     plans: FloorPlans,
-    grids: Mutex<HashMap<String, Arc<HashSet<(i32, i32)>>>>,
+    grids: Mutex<HashMap<String, Grid>>,
     expert_cells: HashMap<String, HashSet<(i32, i32)>>,
     extra_cells: crate::nav::ExtraCells,
     agents: Option<AgentPool>,
@@ -361,7 +366,7 @@ struct World<'a> {
 }
 
 impl World<'_> {
-    fn walkable(&self, fp: &str, layout: &crate::alfred::layout::Layout) -> Arc<HashSet<(i32, i32)>> {
+    fn walkable(&self, fp: &str, layout: &crate::alfred::layout::Layout) -> Grid {
         let mut grids = self.grids.lock().expect("grid lock");
         Arc::clone(grids.entry(fp.to_string()).or_insert_with(|| {
             let experts = self.expert_cells.get(fp).into_iter().flatten().copied();
@@ -412,7 +417,9 @@ fn observe_message(
 /// The agent's choice from its reply line.
 fn parse_reply(line: &str) -> Result<(Option<Action>, Option<[f64; 2]>), String> {
     let r: Reply = serde_json::from_str(line).map_err(|e| {
-        format!("wrote a line that is not a reply {{\"action\": ..., \"goal_pred\": [sin, cos]}} ({e})")
+        format!(
+            "wrote a line that is not a reply {{\"action\": ..., \"goal_pred\": [sin, cos]}} ({e})"
+        )
     })?;
     if r.action == STOP {
         return Ok((None, r.goal_pred));
@@ -494,9 +501,7 @@ fn walk_unit(
                 let goal = cfg.reveal_goal.then_some(&truth_angle);
                 let msg = observe_message(t, &pose, last, &tokens, goal);
                 a.send(&msg).map_err(|w| fail(a, t, w, None))?;
-                let line = a
-                    .receive(world.timeout)
-                    .map_err(|w| fail(a, t, w, None))?;
+                let line = a.receive(world.timeout).map_err(|w| fail(a, t, w, None))?;
                 parse_reply(&line).map_err(|w| fail(a, t, w, Some(line.clone())))?
             }
             (None, None) => unreachable!("an agent run has an agent"),
@@ -602,7 +607,15 @@ fn work(r: &crate::alfred::source::EpisodeRef, world: &World) -> Read<Work> {
                 goal_pose: goals[k],
                 location: ep.subgoals[k].location.expect("navigation units have one"),
             };
-            match walk_unit(world, &unit, scene, &grid, layout, agent.as_mut(), &mut frame) {
+            match walk_unit(
+                world,
+                &unit,
+                scene,
+                &grid,
+                layout,
+                agent.as_mut(),
+                &mut frame,
+            ) {
                 Ok((rollout, outcome, n)) => {
                     text.push_str(&to_line(&rollout));
                     text.push('\n');
@@ -617,7 +630,10 @@ fn work(r: &crate::alfred::source::EpisodeRef, world: &World) -> Read<Work> {
     if let (Some(pool), Some(a)) = (&world.agents, agent) {
         pool.give_back(a);
     }
-    Read::done(ep.task_id.clone(), Ok(Some((text, units, successes, steps))))
+    Read::done(
+        ep.task_id.clone(),
+        Ok(Some((text, units, successes, steps))),
+    )
 }
 
 /// Runs the stage.

@@ -21,10 +21,10 @@ use crate::geometry::{view_camera, VIEWS};
 use crate::io::parquet::{OutputFile, ShardedWriter};
 use crate::io::{outdir::Staging, IoError};
 use crate::pipeline::driver::{manifest_entry, publish, Read, Source};
-use crate::pipeline::StageError;
 use crate::pipeline::report::RunReport;
 use crate::pipeline::shard;
 use crate::pipeline::stage::{by_name, Outcome, StageConfig, StageCtx};
+use crate::pipeline::StageError;
 use crate::render::{Renderer, RendererKind};
 use crate::replay::replay;
 use crate::scene::sizes::{SizeFileError, SizeTable};
@@ -456,7 +456,16 @@ pub fn run(cfg: &PanoramasConfig, ctx: &StageCtx) -> Result<PanoramasSummary, St
         &all,
         ctx,
         &mut report,
-        |r| work(r, &names[r.path.as_path()], cfg, &tools, &plans, frames_root),
+        |r| {
+            work(
+                r,
+                &names[r.path.as_path()],
+                cfg,
+                &tools,
+                &plans,
+                frames_root,
+            )
+        },
         |c, report| {
             if let Some((batch, n, f)) = c.work.transpose()?.flatten() {
                 writer.write_episode(&c.episode.split, &batch)?;
@@ -470,8 +479,7 @@ pub fn run(cfg: &PanoramasConfig, ctx: &StageCtx) -> Result<PanoramasSummary, St
     let mut outputs = writer.finish()?;
     // Without --frames mcap, the MCAPs an earlier run wrote are removed
     // (they would no longer match the table); a user's frames/ is left.
-    let stale_frames =
-        !cfg.frames_mcap && crate::io::outdir::owns_table(&cfg.out, "frames");
+    let stale_frames = !cfg.frames_mcap && crate::io::outdir::owns_table(&cfg.out, "frames");
     let tables: &[&str] = if cfg.frames_mcap || stale_frames {
         std::fs::create_dir_all(staging.table_dir("frames"))
             .map_err(|e| IoError::file(&cfg.out, e))?;

@@ -10,9 +10,9 @@ use crate::alfred::traj::{Episode, Parsed};
 use crate::eval::rollout::{to_line, Mode, Rollout};
 use crate::io::write_atomic_in;
 use crate::pipeline::driver::{Episodes, Keep, Read};
-use crate::pipeline::StageError;
 use crate::pipeline::report::RunReport;
 use crate::pipeline::stage::{by_name, MergeBy, Outcome, Stage, StageConfig, StageCtx};
+use crate::pipeline::StageError;
 use crate::replay::subgoal_spans;
 
 /// A reference policy.
