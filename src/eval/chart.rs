@@ -136,9 +136,9 @@ pub fn follower_noise(name: &str) -> Option<f64> {
         .or(Some(0.0))
 }
 
-/// `nav_sr_vs_noise.png`: navigation SR of the follower sets against their
-/// angle noise, one line per split: how good a localizer must be. `None`
-/// when fewer than two sets are followers.
+/// `nav_sr_vs_noise.png`: navigation SR and path-length-weighted SR of the
+/// follower sets against their angle noise, one line each per split: how
+/// good a localizer must be. `None` when fewer than two sets are followers.
 pub fn noise_png(sets: &[(String, SetAcc)]) -> Option<Vec<u8>> {
     let mut points: Vec<(f64, &SetAcc)> = sets
         .iter()
@@ -156,7 +156,7 @@ pub fn noise_png(sets: &[(String, SetAcc)]) -> Option<Vec<u8>> {
         &mut img,
         left,
         12,
-        "NAV SR (%) OF THE FOLLOW-GOAL ORACLE AGAINST ITS ANGLE NOISE (DEGREES)",
+        "NAV SR AND PLW-SR (%) OF FOLLOW-GOAL VS ITS ANGLE NOISE (DEGREES)",
         2,
         [0, 0, 0],
     );
@@ -179,12 +179,19 @@ pub fn noise_png(sets: &[(String, SetAcc)]) -> Option<Vec<u8>> {
     let mut splits: Vec<&String> = points.iter().flat_map(|(_, s)| s.overall.keys()).collect();
     splits.sort();
     splits.dedup();
-    for (i, split) in splits.iter().enumerate() {
-        let color = PALETTE[(2 * i) % PALETTE.len()];
+    // Success (dark) and path-length-weighted success (light) per split.
+    let lines = splits.iter().enumerate().flat_map(|(i, sp)| {
+        [
+            (2 * i, *sp, "nav_sr", "NAV SR"),
+            (2 * i + 1, *sp, "nav_plw_sr", "NAV PLW-SR"),
+        ]
+    });
+    for (i, (slot, split, key, label)) in lines.enumerate() {
+        let color = PALETTE[slot % PALETTE.len()];
         let xy: Vec<(i64, i64)> = points
             .iter()
             .filter_map(|(noise, s)| {
-                let v = s.overall.get(*split)?.metrics()["nav_sr"].as_f64()?;
+                let v = s.overall.get(split)?.metrics()[key].as_f64()?;
                 let x = left + (noise / max_noise * plot_w as f64).round() as i64;
                 let y = bottom - (v.clamp(0.0, 1.0) * plot_h as f64).round() as i64;
                 Some((x, y))
@@ -202,9 +209,19 @@ pub fn noise_png(sets: &[(String, SetAcc)]) -> Option<Vec<u8>> {
         for (x, y) in &xy {
             rect(&mut img, x - 4, y - 4, 9, 9, color);
         }
-        let ly = bottom + 26 + 14 * i as i64;
-        rect(&mut img, left, ly, 10, 8, color);
-        text(&mut img, left + 14, ly, split, 1, [0, 0, 0]);
+        let (lx, ly) = (
+            left + 300 * (i as i64 % 2),
+            bottom + 26 + 14 * (i as i64 / 2),
+        );
+        rect(&mut img, lx, ly, 10, 8, color);
+        text(
+            &mut img,
+            lx + 14,
+            ly,
+            &format!("{label} {split}"),
+            1,
+            [0, 0, 0],
+        );
     }
     Some(crate::io::draw::png_bytes(&img))
 }
