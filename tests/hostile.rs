@@ -1077,6 +1077,21 @@ fn file_outputs_never_replace_a_users_files() {
         .0,
         0
     );
+    // Another stage's file is not a single-file output's to replace.
+    let md = out.join("metrics.md");
+    let before = std::fs::read(&md).unwrap();
+    let (code, _, err) = run(&[
+        "show",
+        "--task-id",
+        "trial_T20190909_002950_338362",
+        "--t",
+        "3",
+        "--out",
+        md.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("another alfred-prep output"), "{err}");
+    assert_eq!(std::fs::read(&md).unwrap(), before);
 }
 
 /// Kinds 12 and 14: a trial folder name near the file-name limit gets a

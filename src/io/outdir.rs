@@ -339,6 +339,16 @@ pub fn inside_owned_table(path: &Path) -> Option<PathBuf> {
     None
 }
 
+/// Whether `path` is a file another alfred-prep output claims (the dataset
+/// card, eval's metrics: an ownership marker in its folder's `.state/`).
+pub fn claimed_file(path: &Path) -> bool {
+    let abs = resolved(path);
+    match (abs.parent(), abs.file_name()) {
+        (Some(dir), Some(name)) => owned_marker(dir, &name.to_string_lossy()).is_file(),
+        _ => false,
+    }
+}
+
 /// Claims the file `OUT/<name>` (the dataset card's): true when it does
 /// not exist yet or alfred-prep wrote it (its marker); false when a file of
 /// the user's, or a link, is there (the caller leaves it alone).

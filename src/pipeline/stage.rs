@@ -225,6 +225,14 @@ impl<T: StageConfig> Stage for T {
 pub fn check(stage: &dyn Stage, shard: Option<Shard>) -> anyhow::Result<()> {
     refuse_onto_inputs("--out", &stage.out_file(shard), &stage.inputs())?;
     if stage.out_dir().is_none() {
+        let file = stage.out_file(shard);
+        if crate::io::outdir::claimed_file(&file) {
+            anyhow::bail!(
+                "--out {} is a file another alfred-prep output writes (the dataset card or \
+                 eval's metrics): choose another file (nothing was changed)",
+                file.display()
+            );
+        }
         if let Some(table) = crate::io::outdir::inside_owned_table(&stage.out_file(shard)) {
             anyhow::bail!(
                 "--out {} lies in {}, a table folder alfred-prep writes and replaces whole: \
