@@ -367,32 +367,10 @@ pub fn claim_file(out: &Path, name: &str) -> Result<bool, IoError> {
     Ok(true)
 }
 
-/// Every file under `dir`, as `/`-separated paths relative to it, sorted.
+/// Every file under `dir`, as `/`-separated paths relative to it, sorted
+/// (a link is listed as a file, never followed).
 pub fn files_under(dir: &Path) -> Result<Vec<String>, IoError> {
-    let mut out = Vec::new();
-    let mut stack = vec![(dir.to_path_buf(), String::new())];
-    while let Some((d, prefix)) = stack.pop() {
-        let entries = std::fs::read_dir(&d).map_err(|e| IoError::file(&d, e))?;
-        for entry in entries {
-            let entry = entry.map_err(|e| IoError::file(&d, e))?;
-            let name = entry.file_name().to_string_lossy().into_owned();
-            let rel = if prefix.is_empty() {
-                name
-            } else {
-                format!("{prefix}/{name}")
-            };
-            let ft = entry
-                .file_type()
-                .map_err(|e| IoError::file(&entry.path(), e))?;
-            if ft.is_dir() {
-                stack.push((entry.path(), rel));
-            } else {
-                out.push(rel);
-            }
-        }
-    }
-    out.sort();
-    Ok(out)
+    walk_files(dir, false)
 }
 
 /// Every file under `dir` as a sorted relative path, following symbolic
@@ -400,6 +378,10 @@ pub fn files_under(dir: &Path) -> Result<Vec<String>, IoError> {
 /// or task folder is fingerprinted by what the link points at); a link
 /// that loops back to a folder already walked is listed, not followed.
 pub fn input_files(dir: &Path) -> Result<Vec<String>, IoError> {
+    walk_files(dir, true)
+}
+
+fn walk_files(dir: &Path, follow_links: bool) -> Result<Vec<String>, IoError> {
     let mut out = Vec::new();
     let mut seen = std::collections::HashSet::new();
     if let Ok(c) = dir.canonicalize() {
@@ -417,10 +399,17 @@ pub fn input_files(dir: &Path) -> Result<Vec<String>, IoError> {
                 format!("{prefix}/{name}")
             };
             let path = entry.path();
-            // metadata() follows links; a dangling link is listed as a file.
-            let is_dir = std::fs::metadata(&path).is_ok_and(|m| m.is_dir());
-            let fresh = is_dir && path.canonicalize().is_ok_and(|c| seen.insert(c));
-            if fresh {
+            let descend = if follow_links {
+                // metadata() follows links; a dangling link is a file.
+                std::fs::metadata(&path).is_ok_and(|m| m.is_dir())
+                    && path.canonicalize().is_ok_and(|c| seen.insert(c))
+            } else {
+                entry
+                    .file_type()
+                    .map_err(|e| IoError::file(&path, e))?
+                    .is_dir()
+            };
+            if descend {
                 stack.push((path, rel));
             } else {
                 out.push(rel);
