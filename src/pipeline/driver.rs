@@ -218,6 +218,47 @@ impl<'a> Episodes<'a> {
     }
 }
 
+/// Reads an episode of `source`, applies its task filter and assembles its
+/// proxy scene on its floor plan, then hands the episode, the layout and
+/// the scene to `then`. What cannot be read, is filtered out or has no
+/// scene becomes the `Read` a worker returns, with `empty()` as its work.
+pub fn with_scene<W>(
+    r: &EpisodeRef,
+    source: &Source,
+    plans: &crate::scene::FloorPlans,
+    sizes: &crate::scene::sizes::SizeTable,
+    empty: impl Fn() -> W,
+    then: impl FnOnce(
+        &crate::alfred::traj::Episode,
+        &crate::alfred::layout::Layout,
+        crate::scene::Scene,
+    ) -> W,
+) -> Read<W> {
+    use crate::alfred::traj::{Reason, Rejection};
+    let ep = match crate::alfred::source::read_episode_full(r, source.cap()) {
+        Err(e) => return Read::invalid(e, empty()),
+        Ok(Parsed::NoPlan { task_id, .. }) => {
+            return Read::rejected(task_id, Rejection::expected(Reason::NoPlan), empty())
+        }
+        Ok(Parsed::Episode(ep)) => ep,
+    };
+    let rejected =
+        |reason, detail| Read::rejected(ep.task_id.clone(), Rejection { reason, detail }, empty());
+    if !source.task.keeps(&ep.task_type) {
+        return rejected(Reason::TaskFilter, String::new());
+    }
+    let fp = plans.get(&ep.floor_plan);
+    let (layout, receptacles) = match fp.as_ref() {
+        Ok(v) => v,
+        Err(e) => return rejected(Reason::BadLayout, e.to_string()),
+    };
+    let scene = match crate::scene::assemble(&ep, receptacles, layout, sizes) {
+        Ok(s) => s,
+        Err(e) => return rejected(Reason::BadField, e.to_string()),
+    };
+    Read::done(ep.task_id.clone(), then(&ep, layout, scene))
+}
+
 /// The manifest entry of a stage run: the config it ran with (plus the
 /// thread count and shard), its time, counts and files, and `extra` keys.
 pub fn manifest_entry(

@@ -22,8 +22,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::{json, Value};
 
-use crate::alfred::source::read_episode_full;
-use crate::alfred::traj::{Episode, GridGoal, Parsed, Reason, Rejection};
+use crate::alfred::traj::{Episode, GridGoal};
 use crate::detect::{Detector, DetectorKind};
 use crate::eval::rollout::{to_line, Mode, Rollout, STOP};
 use crate::geometry::{view_camera, wrap_deg, Action, Pose, VIEWS};
@@ -31,7 +30,7 @@ use crate::io::write_atomic_in;
 use crate::labels::tokens::{token, Token};
 use crate::nav::policy::{Policy, Rng, Truth};
 use crate::nav::{walkable, DistanceField, NavOutcome, Walker};
-use crate::pipeline::driver::{Read, Source};
+use crate::pipeline::driver::{with_scene, Read, Source};
 use crate::pipeline::index::index_episodes;
 use crate::pipeline::report::RunReport;
 use crate::pipeline::stage::{by_name, MergeBy, Outcome, Stage, StageConfig, StageCtx};
@@ -40,7 +39,7 @@ use crate::render::{Frame, Renderer, RendererKind};
 use crate::replay::{goal_angle, goal_poses, replay, subgoal_spans};
 use crate::scene::sizes::SizeTable;
 use crate::scene::state::EpisodeScene;
-use crate::scene::{assemble, FloorPlans, Scene};
+use crate::scene::{FloorPlans, Scene};
 
 /// Who acts.
 #[derive(Debug, Clone, PartialEq)]
@@ -538,35 +537,31 @@ fn walk_unit(
 type Work = Result<Option<(String, usize, usize, u64)>, AgentError>;
 
 fn work(r: &crate::alfred::source::EpisodeRef, world: &World) -> Read<Work> {
-    let cfg = world.cfg;
-    let ep = match read_episode_full(r, cfg.source.cap()) {
-        Err(e) => return Read::invalid(e, Ok(None)),
-        Ok(Parsed::NoPlan { task_id, .. }) => {
-            return Read::rejected(task_id, Rejection::expected(Reason::NoPlan), Ok(None))
-        }
-        Ok(Parsed::Episode(ep)) => ep,
-    };
-    let rejected =
-        |reason, detail| Read::rejected(ep.task_id.clone(), Rejection { reason, detail }, Ok(None));
-    if !cfg.source.task.keeps(&ep.task_type) {
-        return rejected(Reason::TaskFilter, String::new());
-    }
-    let fp = world.plans.get(&ep.floor_plan);
-    let (layout, receptacles) = match fp.as_ref() {
-        Ok(v) => v,
-        Err(e) => return rejected(Reason::BadLayout, e.to_string()),
-    };
-    let initial = match assemble(&ep, receptacles, layout, &world.sizes) {
-        Ok(s) => s,
-        Err(e) => return rejected(Reason::BadField, e.to_string()),
-    };
+    with_scene(
+        r,
+        &world.cfg.source,
+        &world.plans,
+        &world.sizes,
+        || Ok(None),
+        |ep, layout, initial| walk_episode(r, world, ep, layout, initial),
+    )
+}
+
+/// Every unit of one episode: its rollout lines, units, successes, steps.
+fn walk_episode(
+    r: &crate::alfred::source::EpisodeRef,
+    world: &World,
+    ep: &Episode,
+    layout: &crate::alfred::layout::Layout,
+    initial: Scene,
+) -> Work {
     let grid = world.walkable(&ep.floor_plan, layout);
-    let (poses, last) = replay(&ep);
-    let goals = goal_poses(&ep, &poses, last);
-    let spans = subgoal_spans(&ep);
+    let (poses, last) = replay(ep);
+    let goals = goal_poses(ep, &poses, last);
+    let spans = subgoal_spans(ep);
     // The scene of each navigation subgoal's first step (the walk only
     // moves forward, so all are taken first).
-    let mut walk = EpisodeScene::new(&ep, initial, &poses, &world.sizes);
+    let mut walk = EpisodeScene::new(ep, initial, &poses, &world.sizes);
     let mut scenes: Vec<(usize, Scene)> = Vec::new();
     for (k, sub) in ep.subgoals.iter().enumerate() {
         if sub.is_nav() && sub.discrete_action != "NoOp" && sub.location.is_some() {
@@ -577,15 +572,12 @@ fn work(r: &crate::alfred::source::EpisodeRef, world: &World) -> Read<Work> {
         Some(pool) => match pool.take() {
             Ok(a) => Some(a),
             Err(e) => {
-                return Read::done(
-                    ep.task_id.clone(),
-                    Err(AgentError {
-                        unit: format!("{}/{}", r.split, ep.task_id),
-                        what: format!("could not be started: {e}"),
-                        line: None,
-                        stderr: String::new(),
-                    }),
-                )
+                return Err(AgentError {
+                    unit: format!("{}/{}", r.split, ep.task_id),
+                    what: format!("could not be started: {e}"),
+                    line: None,
+                    stderr: String::new(),
+                })
             }
         },
         None => None,
@@ -600,7 +592,7 @@ fn work(r: &crate::alfred::source::EpisodeRef, world: &World) -> Read<Work> {
             }
             let unit = Unit {
                 split: &r.split,
-                ep: &ep,
+                ep,
                 repeat_idx,
                 k,
                 start: poses.get(spans[k].0).copied().unwrap_or(last),
@@ -623,17 +615,14 @@ fn work(r: &crate::alfred::source::EpisodeRef, world: &World) -> Read<Work> {
                     successes += usize::from(outcome.success);
                     steps += n;
                 }
-                Err(e) => return Read::done(ep.task_id.clone(), Err(e)),
+                Err(e) => return Err(e),
             }
         }
     }
     if let (Some(pool), Some(a)) = (&world.agents, agent) {
         pool.give_back(a);
     }
-    Read::done(
-        ep.task_id.clone(),
-        Ok(Some((text, units, successes, steps))),
-    )
+    Ok(Some((text, units, successes, steps)))
 }
 
 /// Runs the stage.

@@ -14,13 +14,13 @@ use arrow::array::{
 use arrow::buffer::OffsetBuffer;
 use serde_json::json;
 
-use crate::alfred::source::{read_episode_full, EpisodeRef};
-use crate::alfred::traj::{Episode, Parsed, Reason, Rejection};
+use crate::alfred::source::EpisodeRef;
+use crate::alfred::traj::Episode;
 use crate::detect::{Detection, Detector, DetectorKind};
 use crate::geometry::{view_camera, VIEWS};
 use crate::io::parquet::{OutputFile, ShardedWriter};
 use crate::io::{outdir::Staging, IoError};
-use crate::pipeline::driver::{manifest_entry, publish, Read, Source};
+use crate::pipeline::driver::{manifest_entry, publish, with_scene, Read, Source};
 use crate::pipeline::report::RunReport;
 use crate::pipeline::shard;
 use crate::pipeline::stage::{by_name, Outcome, StageConfig, StageCtx};
@@ -29,7 +29,7 @@ use crate::render::{Renderer, RendererKind};
 use crate::replay::replay;
 use crate::scene::sizes::{SizeFileError, SizeTable};
 use crate::scene::state::EpisodeScene;
-use crate::scene::{assemble, FloorPlans};
+use crate::scene::FloorPlans;
 use crate::schema;
 
 /// Which steps get a panorama.
@@ -333,30 +333,13 @@ fn work(
     plans: &FloorPlans,
     staging_root: Option<&Path>,
 ) -> Read<Work> {
-    let ep = match read_episode_full(r, cfg.source.cap()) {
-        Err(e) => return Read::invalid(e, Ok(None)),
-        Ok(Parsed::NoPlan { task_id, .. }) => {
-            return Read::rejected(task_id, Rejection::expected(Reason::NoPlan), Ok(None))
-        }
-        Ok(Parsed::Episode(ep)) => ep,
-    };
-    let rejected =
-        |reason, detail| Read::rejected(ep.task_id.clone(), Rejection { reason, detail }, Ok(None));
-    if !cfg.source.task.keeps(&ep.task_type) {
-        return rejected(Reason::TaskFilter, String::new());
-    }
-    let fp = plans.get(&ep.floor_plan);
-    let (layout, receptacles) = match fp.as_ref() {
-        Ok(v) => v,
-        Err(e) => return rejected(Reason::BadLayout, e.to_string()),
-    };
-    let scene = match assemble(&ep, receptacles, layout, &tools.sizes) {
-        Ok(s) => s,
-        Err(e) => return rejected(Reason::BadField, e.to_string()),
-    };
-    Read::done(
-        ep.task_id.clone(),
-        render_episode(r, rel, &ep, cfg, tools, scene, staging_root),
+    with_scene(
+        r,
+        &cfg.source,
+        plans,
+        &tools.sizes,
+        || Ok(None),
+        |ep, _, scene| render_episode(r, rel, ep, cfg, tools, scene, staging_root),
     )
 }
 
