@@ -29,25 +29,29 @@ const PALETTE: [[u8; 3]; 8] = [
     [255, 152, 150],
 ];
 
-/// The chart as PNG bytes (deterministic for the same metrics).
-pub fn metrics_png(sets: &[(String, SetAcc)]) -> Vec<u8> {
+/// The plot area of both charts: its left edge, top and bottom (pixels).
+const LEFT: i64 = 50;
+const TOP: i64 = 40;
+const BOTTOM: i64 = 400;
+
+/// A white chart with its title and the 0-100% grid lines every 20%,
+/// `grid_w` pixels wide.
+fn canvas(title: &str, grid_w: i64) -> RgbImage {
     let mut img = RgbImage::from_pixel(W, H, Rgb([255, 255, 255]));
-    let (left, top, bottom) = (50i64, 40i64, 400i64);
-    let plot_h = bottom - top;
-    text(
-        &mut img,
-        left,
-        12,
-        "ALFRED-PREP EVALUATION (%)",
-        2,
-        [0, 0, 0],
-    );
-    // Axis and grid lines every 20%.
+    text(&mut img, LEFT, 12, title, 2, [0, 0, 0]);
     for k in 0..=5 {
-        let y = bottom - plot_h * k / 5;
-        rect(&mut img, left, y, W as i64 - left - 10, 1, [220, 220, 220]);
+        let y = BOTTOM - (BOTTOM - TOP) * k / 5;
+        rect(&mut img, LEFT, y, grid_w, 1, [220, 220, 220]);
         text(&mut img, 10, y - 3, &format!("{}", k * 20), 1, [90, 90, 90]);
     }
+    img
+}
+
+/// The chart as PNG bytes (deterministic for the same metrics).
+pub fn metrics_png(sets: &[(String, SetAcc)]) -> Vec<u8> {
+    let (left, top, bottom) = (LEFT, TOP, BOTTOM);
+    let plot_h = bottom - top;
+    let mut img = canvas("ALFRED-PREP EVALUATION (%)", W as i64 - left - 10);
     let bars: Vec<(String, &SetAcc, String)> = sets
         .iter()
         .flat_map(|(name, s)| {
@@ -149,22 +153,12 @@ pub fn noise_png(sets: &[(String, SetAcc)]) -> Option<Vec<u8>> {
     }
     points.sort_by(|a, b| a.0.total_cmp(&b.0));
     let max_noise = points.last().map_or(1.0, |p| p.0).max(1.0);
-    let mut img = RgbImage::from_pixel(W, H, Rgb([255, 255, 255]));
-    let (left, right, top, bottom) = (50i64, W as i64 - 30, 40i64, 400i64);
+    let (left, right, top, bottom) = (LEFT, W as i64 - 30, TOP, BOTTOM);
     let (plot_w, plot_h) = (right - left, bottom - top);
-    text(
-        &mut img,
-        left,
-        12,
+    let mut img = canvas(
         "NAV SR AND PLW-SR (%) OF FOLLOW-GOAL VS ITS ANGLE NOISE (DEGREES)",
-        2,
-        [0, 0, 0],
+        plot_w,
     );
-    for k in 0..=5 {
-        let y = bottom - plot_h * k / 5;
-        rect(&mut img, left, y, plot_w, 1, [220, 220, 220]);
-        text(&mut img, 10, y - 3, &format!("{}", k * 20), 1, [90, 90, 90]);
-    }
     for (noise, _) in &points {
         let x = left + (noise / max_noise * plot_w as f64).round() as i64;
         text(

@@ -269,6 +269,19 @@ fn md_cell(name: &str) -> String {
         .replace(['\n', '\r'], " ")
 }
 
+/// A Markdown table: the header row, its rule, then one line per row.
+fn md_table(header: &[String], rows: impl Iterator<Item = Vec<String>>) -> String {
+    let mut md = format!(
+        "| {} |\n|{}|\n",
+        header.join(" | "),
+        vec!["---"; header.len()].join("|")
+    );
+    for row in rows {
+        md += &format!("| {} |\n", row.join(" | "));
+    }
+    md
+}
+
 /// `metrics.md`: the paper's Table 1 layout, then per task type and per
 /// subgoal type.
 pub fn metrics_markdown(sets: &[(String, SetAcc)]) -> String {
@@ -281,26 +294,23 @@ pub fn metrics_markdown(sets: &[(String, SetAcc)]) -> String {
             header.push(format!("{label} ({})", short(s)));
         }
     }
-    md += &format!(
-        "| {} |\n|{}|\n",
-        header.join(" | "),
-        vec!["---"; header.len()].join("|")
-    );
-    for (name, s) in sets {
-        let name = &md_cell(name);
-        let mut row = vec![name.clone()];
-        for (key, _) in MAIN {
-            for sp in &splits {
-                row.push(
-                    s.overall
-                        .get(sp)
-                        .map(|a| cell(&a.metrics()[key]))
-                        .unwrap_or_else(|| "–".into()),
-                );
+    md += &md_table(
+        &header,
+        sets.iter().map(|(name, s)| {
+            let mut row = vec![md_cell(name)];
+            for (key, _) in MAIN {
+                for sp in &splits {
+                    row.push(
+                        s.overall
+                            .get(sp)
+                            .map(|a| cell(&a.metrics()[key]))
+                            .unwrap_or_else(|| "–".into()),
+                    );
+                }
             }
-        }
-        md += &format!("| {} |\n", row.join(" | "));
-    }
+            row
+        }),
+    );
     let notes = missing_notes(sets);
     if !notes.is_empty() {
         md += "\n`–` columns: ";
@@ -317,21 +327,18 @@ pub fn metrics_markdown(sets: &[(String, SetAcc)]) -> String {
             header.push(format!("median ({})", short(sp)));
             header.push(format!("mean ({})", short(sp)));
         }
-        md += &format!(
-            "| {} |\n|{}|\n",
-            header.join(" | "),
-            vec!["---"; header.len()].join("|")
+        md += &md_table(
+            &header,
+            sets.iter().map(|(name, s)| {
+                let mut row = vec![md_cell(name)];
+                for sp in &splits {
+                    let e = s.overall.get(sp).and_then(Acc::goal_error);
+                    row.push(e.map_or("–".into(), |(m, _)| format!("{m:.1}")));
+                    row.push(e.map_or("–".into(), |(_, m)| format!("{m:.1}")));
+                }
+                row
+            }),
         );
-        for (name, s) in sets {
-            let name = &md_cell(name);
-            let mut row = vec![name.clone()];
-            for sp in &splits {
-                let e = s.overall.get(sp).and_then(Acc::goal_error);
-                row.push(e.map_or("–".into(), |(m, _)| format!("{m:.1}")));
-                row.push(e.map_or("–".into(), |(_, m)| format!("{m:.1}")));
-            }
-            md += &format!("| {} |\n", row.join(" | "));
-        }
     }
     if sets.iter().any(|(n, s)| {
         super::chart::follower_noise(n).is_some()
