@@ -6,14 +6,10 @@
 #   tests/bench/eval.sh DATA_ROOT LAYOUTS   (or set ALFRED_DATA, ALFRED_LAYOUTS)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-data=${1:-${ALFRED_DATA:-}}
-layouts=${2:-${ALFRED_LAYOUTS:-}}
-if [ ! -d "$data" ] || [ ! -d "$layouts" ]; then
-  echo "usage: $0 DATA_ROOT LAYOUTS (or set ALFRED_DATA and ALFRED_LAYOUTS): ALFRED's json_2.1.0 tree and its layouts folder (README, 'The real dataset')" >&2
-  exit 1
-fi
+need_layouts=1
+. tests/bench/data_args.sh
 cargo build --release --quiet
-bin=target/release/alfred-prep
+bin=${CARGO_TARGET_DIR:-target}/release/alfred-prep
 tmp=$(mktemp -d)
 for p in expert truncate:3; do
   "$bin" rollouts --data "$data" --splits valid_seen,valid_unseen --policy "$p" --out "$tmp/${p%%:*}.jsonl" 2>/dev/null

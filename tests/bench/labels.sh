@@ -6,13 +6,9 @@
 #   tests/bench/labels.sh DATA_ROOT   (or ALFRED_DATA=DATA_ROOT tests/bench/labels.sh)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-data=${1:-${ALFRED_DATA:-}}
-if [ ! -d "$data" ]; then
-  echo "usage: $0 DATA_ROOT (or set ALFRED_DATA): ALFRED's json_2.1.0 tree (README, 'The real dataset')" >&2
-  exit 1
-fi
+. tests/bench/data_args.sh
 cargo build --release --quiet
-bin=target/release/alfred-prep
+bin=${CARGO_TARGET_DIR:-target}/release/alfred-prep
 out=$(mktemp -d)
 episodes=$(find "$data" -name traj_data.json | wc -l)
 mb=$(du -sm --apparent-size "$data" | cut -f1)
