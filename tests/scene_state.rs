@@ -160,7 +160,7 @@ fn the_slices_replace_the_apple_after_the_slice() {
     let fp = plans.get(&ep.floor_plan);
     let (layout, receptacles) = fp.as_ref().as_ref().unwrap();
     let sizes = SizeTable::embedded();
-    let scene = assemble(&ep, receptacles, layout, &sizes).unwrap();
+    let scene = assemble(&ep, receptacles, layout, &sizes, None).unwrap();
     // No slice exists before the slice.
     assert!(scene.objects.iter().all(|o| !o.id.contains("Sliced")));
     let (poses, _) = alfred_prep::replay::replay(&ep);

@@ -39,6 +39,15 @@ pub struct CalibrateArgs {
     /// median ratio of the proxy's boxes to THOR's.
     #[arg(long, default_value_t = 3)]
     refine: usize,
+    /// Also fit the scene atlas on the fit splits and write it here
+    /// (zstd-compressed JSON; the committed one is src/scene/atlas.json.zst).
+    /// With --report, the atlas is judged either way.
+    #[arg(long)]
+    atlas_out: Option<PathBuf>,
+    /// Folds (by episode) of the report's k-fold figure on the fit splits:
+    /// each fold judged under an atlas fitted on the others (0: none).
+    #[arg(long, default_value_t = 5)]
+    folds: usize,
     #[command(flatten)]
     workers: super::Workers,
 }
@@ -53,6 +62,7 @@ pub fn run(a: CalibrateArgs, settings: super::Settings) -> anyhow::Result<u8> {
         ("--out", Some(&a.out)),
         ("--report-out", a.report_out.as_ref()),
         ("--samples-out", a.samples_out.as_ref()),
+        ("--atlas-out", a.atlas_out.as_ref()),
     ] {
         if let Some(out) = out {
             alfred_prep::io::outdir::refuse_onto_inputs(flag, out, &inputs)?;
@@ -67,6 +77,8 @@ pub fn run(a: CalibrateArgs, settings: super::Settings) -> anyhow::Result<u8> {
         report_out: a.report_out,
         samples_out: a.samples_out,
         refine: a.refine,
+        atlas_out: a.atlas_out,
+        folds: a.folds,
         max_file_mb: settings.max_file_mb,
     };
     let ctx = a.workers.ctx(None);

@@ -213,6 +213,28 @@ impl SceneArgs {
     }
 }
 
+/// `--atlas`, shared by the commands that draw the proxy scene.
+#[derive(Debug, Args)]
+pub struct AtlasArg {
+    /// The scene atlas: per-floor-plan 3D boxes of the seen scenes'
+    /// objects, their spawn points and slice layouts, fitted on train by
+    /// `calibrate --atlas-out`. `embedded` is the committed one, `none`
+    /// draws class-level boxes only (what unseen scenes get anyway), a path
+    /// reads that atlas file.
+    #[arg(long, default_value = "embedded", value_name = "FILE|embedded|none")]
+    atlas: String,
+}
+
+impl AtlasArg {
+    /// The choice, checked now (a bad file is an error before anything
+    /// runs).
+    pub fn choice(&self, settings: Settings) -> anyhow::Result<alfred_prep::scene::atlas::AtlasChoice> {
+        let c = alfred_prep::scene::atlas::AtlasChoice::parse(&self.atlas);
+        c.load(alfred_prep::alfred::source::cap_bytes(settings.max_file_mb))?;
+        Ok(c)
+    }
+}
+
 /// `--task` and `--splits`: which episodes an episode stage reads.
 #[derive(Debug, Args)]
 pub struct Selection {

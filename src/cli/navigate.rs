@@ -65,6 +65,8 @@ pub struct NavigateArgs {
     /// A size table from `calibrate` [default: the committed one].
     #[arg(long)]
     sizes: Option<PathBuf>,
+    #[command(flatten)]
+    atlas: super::AtlasArg,
     /// Extra walkable cells: JSON {"FloorPlan8": [[gx, gz], ...], ...}.
     #[arg(long)]
     grid: Option<PathBuf>,
@@ -101,6 +103,7 @@ impl StageArgs for NavigateArgs {
             }
             None => (Actor::Builtin(a.policy), Vec::new()),
         };
+        let atlas = a.atlas.choice(settings)?;
         let cfg = NavigateConfig {
             source: a.selection.source(a.scene.data().clone(), settings),
             layouts: a.scene.layouts,
@@ -112,6 +115,8 @@ impl StageArgs for NavigateArgs {
             detector: a.detector.kind(),
             size_table: sizes.source,
             sizes: a.sizes,
+            atlas_digest: atlas.digest(),
+            atlas,
             grid: a.grid,
             agent_files,
         };

@@ -43,6 +43,8 @@ pub struct PanoramasArgs {
     /// A size table from `calibrate` [default: the committed one].
     #[arg(long)]
     sizes: Option<PathBuf>,
+    #[command(flatten)]
+    atlas: super::AtlasArg,
     /// Episodes per Parquet shard.
     #[arg(long, default_value_t = 1000)]
     episodes_per_shard: usize,
@@ -114,6 +116,7 @@ impl StageArgs for PanoramasArgs {
             a.sizes.as_deref(),
             alfred_prep::alfred::source::cap_bytes(settings.max_file_mb),
         )?;
+        let atlas = a.atlas.choice(settings)?;
         let cfg = PanoramasConfig {
             source: a.selection.source(a.scene.data().clone(), settings),
             layouts: a.scene.layouts,
@@ -126,6 +129,8 @@ impl StageArgs for PanoramasArgs {
             detector: a.detector.kind(),
             size_table: sizes.source,
             sizes_file: a.sizes,
+            atlas_digest: atlas.digest(),
+            atlas,
             episodes_per_shard: a.episodes_per_shard.max(1),
             frames_mcap: a.frames == FramesArg::Mcap,
         };

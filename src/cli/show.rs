@@ -25,12 +25,15 @@ pub struct ShowArgs {
     /// Output PNG.
     #[arg(long)]
     out: PathBuf,
+    #[command(flatten)]
+    atlas: super::AtlasArg,
 }
 
 impl StageArgs for ShowArgs {
     const NAME: &'static str = "show";
 
     fn into_stage(self, settings: super::Settings) -> anyhow::Result<(Box<dyn Stage>, StageCtx)> {
+        let atlas = self.atlas.choice(settings)?;
         let cfg = ShowConfig {
             data: self.scene.data().clone(),
             layouts: self.scene.layouts,
@@ -39,6 +42,8 @@ impl StageArgs for ShowArgs {
             max_file_mb: settings.max_file_mb,
             out: self.out,
             size_table: SizeTable::embedded().source,
+            atlas_digest: atlas.digest(),
+            atlas,
         };
         Ok((Box::new(cfg), StageCtx::new(None, false)))
     }

@@ -16,7 +16,7 @@ use crate::render::Renderer;
 use crate::replay::replay;
 use crate::scene::sizes::{median, SizeTable};
 use crate::scene::state::{
-    is_slice_id, place, slice_center, Anchor, EpisodeScene, Height, Placed, PutContext, PutRule,
+    place, slice_center, Anchor, EpisodeScene, Height, Placed, PutContext, PutRule,
     SliceRule, Spot,
 };
 use crate::scene::{class_of, Scene};
@@ -196,6 +196,8 @@ pub struct FidelitySample {
     pub centre_inside: bool,
     /// The proxy detected the target at all.
     pub detected: bool,
+    /// No fit episode interacted with the same entity from this pose.
+    pub new_pose: bool,
     /// The episode, step and target id.
     pub place: (String, usize, String),
     /// THOR's stored box.
@@ -254,41 +256,65 @@ pub const FIRST: &str = "first_interaction";
 /// The state kinds of contract §4 ("Fidelity of the state").
 pub const STATE_KINDS: [&str; 3] = ["pickup_moved", "pickup_slice", "open_recep"];
 
+/// The (floor plan, entity, pose) keys of every interaction of an
+/// episode: what "new pose" is judged against (contract §4; the entity is
+/// the asset of a movable object, else the object id).
+pub fn pose_keys(ep: &Episode) -> Vec<PoseKey> {
+    let (poses, _) = replay(ep);
+    ep.interactions
+        .iter()
+        .filter_map(|it| {
+            let t = target_of(ep, it)?;
+            Some((
+                ep.floor_plan.clone(),
+                crate::fit::atlas::entity_of(ep, &t),
+                poses[it.t],
+            ))
+        })
+        .collect()
+}
+
+/// An interaction's (floor plan, entity, pose).
+pub type PoseKey = (String, String, crate::geometry::Pose);
+
 /// The contract's fidelity protocols for one episode, the scene following the
-/// expert: the first interaction with each target (no `Sliced` in its id,
-/// not picked up earlier) and the state kinds (`pickup_moved`: PickupObject
-/// of an object the expert put before; `pickup_slice`: PickupObject of a
-/// slice after a SliceObject; `open_recep`: PutObject into or CloseObject
-/// of a receptacle the expert opened before); each the proxy's view-0
-/// detection of the target at that step against ALFRED's stored box.
+/// expert: each interaction's kind (exclusive, in this order) is
+/// `first_interaction` (a target without `Sliced` in its id, not picked up
+/// earlier, not judged before), `pickup_moved` (PickupObject of an object
+/// lying where the expert put it), `pickup_slice` (PickupObject of a slice
+/// after a SliceObject); `open_recep` (PutObject into or CloseObject of a
+/// receptacle the expert opened before) is judged besides. Each is the
+/// proxy's view-0 detection of the target at that step against ALFRED's
+/// stored box; `seen` marks the interactions whose pose no fit episode
+/// used for the same entity (`new_pose`).
 pub fn fidelity_samples(
     ep: &Episode,
     initial: Scene,
     table: &SizeTable,
     renderer: &dyn Renderer,
     detector: &dyn Detector,
+    seen: Option<&HashSet<PoseKey>>,
 ) -> Vec<FidelitySample> {
     let (poses, _) = replay(ep);
     let mut walk = EpisodeScene::new(ep, initial, &poses, table);
-    let mut seen: HashSet<String> = HashSet::new();
-    let mut picked: HashSet<String> = HashSet::new();
-    let mut put: HashSet<String> = HashSet::new();
+    let mut judged: HashSet<String> = HashSet::new();
+    let mut moved: HashSet<String> = HashSet::new();
+    let mut placed: HashSet<String> = HashSet::new();
     let mut opened: HashSet<String> = HashSet::new();
+    let mut held: Option<String> = None;
     let mut sliced = false;
     let mut out = Vec::new();
     for it in &ep.interactions {
         let action = ep.low[it.t].action;
         let target = target_of(ep, it);
         let mut kinds: Vec<&'static str> = Vec::new();
-        if let Some(t) = &target {
-            if !seen.contains(t) && !t.contains("Sliced") && !picked.contains(t) {
+        if let (Some(t), Some(_)) = (&target, it.bbox) {
+            if !t.contains("Sliced") && !moved.contains(t) && !judged.contains(t) {
                 kinds.push(FIRST);
-            }
-            seen.insert(t.clone());
-            if action == Action::PickupObject && put.contains(t) {
+                judged.insert(t.clone());
+            } else if action == Action::PickupObject && placed.contains(t) {
                 kinds.push(STATE_KINDS[0]);
-            }
-            if action == Action::PickupObject && sliced && is_slice_id(t) {
+            } else if action == Action::PickupObject && t.contains("Sliced") && sliced {
                 kinds.push(STATE_KINDS[1]);
             }
             if matches!(action, Action::PutObject | Action::CloseObject) && opened.contains(t) {
@@ -296,6 +322,13 @@ pub fn fidelity_samples(
             }
         }
         if let (false, Some(t), Some(bbox)) = (kinds.is_empty(), &target, it.bbox) {
+            let new_pose = seen.is_some_and(|s| {
+                !s.contains(&(
+                    ep.floor_plan.clone(),
+                    crate::fit::atlas::entity_of(ep, t),
+                    poses[it.t],
+                ))
+            });
             let scene = walk.at(it.t).scene();
             let cam = view_camera(&poses[it.t], ep.init_y, 0);
             let frame = renderer.render(scene, &cam, false);
@@ -315,6 +348,7 @@ pub fn fidelity_samples(
                         centre_in(c, bbox)
                     }),
                     detected: proxy.is_some(),
+                    new_pose,
                     place: (ep.task_id.clone(), it.t, t.clone()),
                     thor: bbox,
                     proxy,
@@ -323,10 +357,14 @@ pub fn fidelity_samples(
         }
         match (action, &it.object_id) {
             (Action::PickupObject, Some(o)) => {
-                picked.insert(o.clone());
+                moved.insert(o.clone());
+                placed.remove(o);
+                held = Some(o.clone());
             }
-            (Action::PutObject, Some(o)) => {
-                put.insert(o.clone());
+            (Action::PutObject, _) => {
+                if let Some(o) = held.take() {
+                    placed.insert(o);
+                }
             }
             (Action::OpenObject, Some(o)) => {
                 opened.insert(o.clone());
@@ -696,20 +734,7 @@ pub fn fit_slice_rules(samples: &[RuleSample], min_samples: usize) -> BTreeMap<S
 /// first interactions per class.
 pub fn fidelity_markdown(samples: &[FidelitySample], split: &str, held: (usize, usize)) -> String {
     let line = |name: &str, v: &[&FidelitySample]| {
-        let n = v.len().max(1) as f64;
-        let mut ious: Vec<f64> = v.iter().map(|s| s.iou).collect();
-        let med = if ious.is_empty() {
-            0.0
-        } else {
-            median(&mut ious)
-        };
-        format!(
-            "| {name} | {} | {:.1} | {:.1} | {:.3} |\n",
-            v.len(),
-            100.0 * v.iter().filter(|s| s.detected).count() as f64 / n,
-            100.0 * v.iter().filter(|s| s.centre_inside).count() as f64 / n,
-            med
-        )
+        format!("| {name} | {} |\n", figures(v))
     };
     let of = |kind: &str| -> Vec<&FidelitySample> {
         samples.iter().filter(|s| s.kind == kind).collect()
@@ -719,7 +744,12 @@ pub fn fidelity_markdown(samples: &[FidelitySample], split: &str, held: (usize, 
          | kind | targets | detected % | centre inside % | median IoU |\n|---|---|---|---|---|\n"
     );
     for kind in std::iter::once(FIRST).chain(STATE_KINDS) {
-        md += &line(kind, &of(kind));
+        let all = of(kind);
+        md += &line(kind, &all);
+        let new: Vec<&FidelitySample> = all.iter().copied().filter(|s| s.new_pose).collect();
+        if !new.is_empty() {
+            md += &line(&format!("{kind}, new pose"), &new);
+        }
     }
     md += &format!(
         "\nViews at navigation steps with a detection of the object the agent holds: {} of {}.\n",
@@ -739,6 +769,24 @@ pub fn fidelity_markdown(samples: &[FidelitySample], split: &str, held: (usize, 
     md
 }
 
+/// `targets | detected % | centre inside % | median IoU` of samples.
+pub fn figures(v: &[&FidelitySample]) -> String {
+    let n = v.len().max(1) as f64;
+    let mut ious: Vec<f64> = v.iter().map(|s| s.iou).collect();
+    let med = if ious.is_empty() {
+        0.0
+    } else {
+        median(&mut ious)
+    };
+    format!(
+        "{} | {:.1} | {:.1} | {:.3}",
+        v.len(),
+        100.0 * v.iter().filter(|s| s.detected).count() as f64 / n,
+        100.0 * v.iter().filter(|s| s.centre_inside).count() as f64 / n,
+        med
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -750,6 +798,7 @@ mod tests {
             iou: iou(thor, proxy),
             centre_inside: true,
             detected: true,
+            new_pose: false,
             place: ("t".into(), 0, class.into()),
             thor,
             proxy: Some(proxy),

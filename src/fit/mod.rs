@@ -2,4 +2,5 @@
 //! measuring its fidelity against THOR's boxes: the size table, put rules
 //! and slice layouts ([`fidelity`]). `calibrate` runs these fits.
 
+pub mod atlas;
 pub mod fidelity;

@@ -227,6 +227,7 @@ pub fn with_scene<W>(
     source: &Source,
     plans: &crate::scene::FloorPlans,
     sizes: &crate::scene::sizes::SizeTable,
+    atlas: Option<&crate::scene::atlas::Atlas>,
     empty: impl Fn() -> W,
     then: impl FnOnce(
         &crate::alfred::traj::Episode,
@@ -252,7 +253,7 @@ pub fn with_scene<W>(
         Ok(v) => v,
         Err(e) => return rejected(Reason::BadLayout, e.to_string()),
     };
-    let scene = match crate::scene::assemble(&ep, receptacles, layout, sizes) {
+    let scene = match crate::scene::assemble(&ep, receptacles, layout, sizes, atlas) {
         Ok(s) => s,
         Err(e) => return rejected(Reason::BadField, e.to_string()),
     };

@@ -16,6 +16,9 @@ pub enum StageError {
     /// The size table file named in the config cannot be used.
     #[error(transparent)]
     Sizes(#[from] crate::scene::sizes::SizeFileError),
+    /// The `--atlas` file cannot be used.
+    #[error(transparent)]
+    Atlas(#[from] crate::scene::atlas::AtlasError),
     /// The stage's config cannot be written as JSON (for its record).
     #[error("the stage's configuration cannot be serialised: {0}")]
     Config(#[from] serde_json::Error),

@@ -302,6 +302,7 @@ mod tests {
             kind: Kind::Object,
             container: None,
             hidden: false,
+            asset: None,
         }
     }
 
@@ -311,6 +312,7 @@ mod tests {
         // spans f * 0.25 / 1.75 = 37.1 px each side of the centre.
         let scene = Scene {
             objects: vec![cube([0.0, 1.575, 2.0], 0.25)],
+            atlas: None,
         };
         let cam = Camera::new(0.0, 0.9, 0.0, 0.0, 0.0);
         let fr = ProxyRenderer.render(&scene, &cam, true);
@@ -328,6 +330,7 @@ mod tests {
     fn nearer_boxes_win_and_behind_is_empty() {
         let scene = Scene {
             objects: vec![cube([0.0, 1.575, 3.0], 0.25), cube([0.0, 1.575, 2.0], 0.1)],
+            atlas: None,
         };
         let cam = Camera::new(0.0, 0.9, 0.0, 0.0, 0.0);
         let fr = ProxyRenderer.render(&scene, &cam, false);
@@ -338,6 +341,7 @@ mod tests {
         // Standing inside a box: the near-plane clip keeps the far faces.
         let inside = Scene {
             objects: vec![cube([0.0, 1.575, 0.0], 1.0)],
+            atlas: None,
         };
         let fr = ProxyRenderer.render(&inside, &cam, false);
         assert_eq!(fr.instance[150 * SIZE + 150], 1);
@@ -360,6 +364,7 @@ mod tests {
                 with("Bowl", [-0.05, 1.575, 1.6], 0.04, Some(0)),
                 with("Mug", [0.1, 1.575, 1.6], 0.04, None),
             ],
+            atlas: None,
         };
         let cam = Camera::new(0.0, 0.9, 0.0, 0.0, 0.0);
         let fr = ProxyRenderer.render(&scene, &cam, false);

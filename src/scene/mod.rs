@@ -11,6 +11,7 @@ use crate::alfred::traj::Episode;
 use crate::geometry::GRID;
 use crate::scene::sizes::SizeTable;
 
+pub mod atlas;
 pub mod classes;
 pub mod sizes;
 pub mod state;
@@ -46,6 +47,8 @@ pub struct SceneObject {
     /// Not in the world now (held, or sliced into pieces): neither drawn
     /// nor detected. See [`state`].
     pub hidden: bool,
+    /// The movable asset (`object_poses[].objectName`) it is, if any.
+    pub asset: Option<String>,
 }
 
 /// The objects of one episode's scene. Instance id = index + 1.
@@ -53,6 +56,9 @@ pub struct SceneObject {
 pub struct Scene {
     /// Every box.
     pub objects: Vec<SceneObject>,
+    /// The floor plan's atlas entry, when the scene was drawn with one
+    /// (puts, slices and opened receptacles follow it too).
+    pub atlas: Option<std::sync::Arc<atlas::PlanAtlas>>,
 }
 
 /// The class of an object id: the type, or for basins and slices the last
@@ -125,14 +131,19 @@ pub fn assemble(
     receptacles: &[String],
     layout: &Layout,
     sizes: &SizeTable,
+    atlas: Option<&atlas::Atlas>,
 ) -> Result<Scene, SceneError> {
+    let plan = atlas.and_then(|a| a.plan(&ep.floor_plan)).cloned();
+    // Objects whose geometry comes from the atlas: fitted to THOR's views
+    // from reachable cells, so not cut back from them.
+    let mut fitted: HashSet<usize> = HashSet::new();
     let mut objects = Vec::new();
     // Per object, the height range that holds what is inside it: its box,
     // or for a basin drawn as its opening, the fitted box below it.
     let mut holds: Vec<(f64, f64)> = Vec::new();
     let mut seen: HashSet<String> = HashSet::new();
     let floor_y = ep.init_y - crate::geometry::AGENT_CENTRE_HEIGHT;
-    let mut add_id = |id: &str, yaw: f64, objects: &mut Vec<SceneObject>| {
+    let mut add_id = |id: &str, yaw: f64, asset: Option<&str>, objects: &mut Vec<SceneObject>| {
         // Slices exist only once their object is sliced (`state`).
         if state::is_slice_id(id) || !seen.insert(id.to_string()) {
             return;
@@ -159,27 +170,42 @@ pub fn assemble(
             cy += size[1] / 2.0 - SURFACE_THICKNESS / 2.0;
             size[1] = SURFACE_THICKNESS;
         }
+        let mut center = [x, cy, z];
+        let mut half = [size[0] / 2.0, size[1] / 2.0, size[2] / 2.0];
+        let mut hold = hold;
+        let from_atlas = plan.as_deref().and_then(|p| match asset {
+            Some(a) => p.assets.get(a).map(|b| (b, yaw)),
+            None => p.statics.get(id).map(|s| (&s.closed, 0.0)),
+        });
+        if let Some((b, frame_yaw)) = from_atlas {
+            let o = atlas::to_world(b.offset, frame_yaw);
+            center = [x + o[0], y + o[1], z + o[2]];
+            half = b.half;
+            hold = (center[1] - half[1], center[1] + half[1]);
+            fitted.insert(objects.len());
+        }
         holds.push(hold);
         objects.push(SceneObject {
             id: id.to_string(),
             class,
-            center: [x, cy, z],
-            half: [size[0] / 2.0, size[1] / 2.0, size[2] / 2.0],
+            center,
+            half,
             yaw_deg: yaw,
             kind: Kind::Object,
             container: None,
             hidden: false,
+            asset: asset.map(str::to_string),
         });
     };
     for id in receptacles {
-        add_id(id, 0.0, &mut objects);
+        add_id(id, 0.0, None, &mut objects);
     }
     match &ep.object_poses {
         Some(Ok(poses)) => {
             for p in poses {
                 let ty = p.object_name.split('_').next().unwrap_or(&p.object_name);
                 let id = object_id(ty, p.position[0], p.position[1], p.position[2]);
-                add_id(&id, p.rotation[1], &mut objects);
+                add_id(&id, p.rotation[1], Some(&p.object_name), &mut objects);
             }
         }
         Some(Err(e)) => return Err(SceneError::BadObjectPoses(e.clone())),
@@ -187,10 +213,10 @@ pub fn assemble(
     }
     for it in &ep.interactions {
         for id in it.object_id.iter().chain(&it.receptacle_id) {
-            add_id(id, 0.0, &mut objects);
+            add_id(id, 0.0, None, &mut objects);
         }
     }
-    keep_out_of_reachable_cells(&mut objects, layout, floor_y);
+    keep_out_of_reachable_cells(&mut objects, layout, floor_y, &fitted);
     // The smallest larger box holding each object's centre: a receptacle
     // (ALFRED's interaction frames see inside opened ones), a basin, or any
     // box whose fitted size rises above what stands on it.
@@ -234,6 +260,7 @@ pub fn assemble(
         kind: Kind::Structure,
         container: None,
         hidden: false,
+        asset: None,
     });
     // Walls: four thin slabs around the floor (the reachable area's box plus
     // a margin), so views that look past every object see a room, not a void.
@@ -249,12 +276,16 @@ pub fn assemble(
         kind: Kind::Structure,
         container: None,
         hidden: false,
+        asset: None,
     };
     objects.push(wall([cx, z0 - t], hx + 2.0 * t, t));
     objects.push(wall([cx, z1 + t], hx + 2.0 * t, t));
     objects.push(wall([x0 - t, cz], t, hz));
     objects.push(wall([x1 + t, cz], t, hz));
-    Ok(Scene { objects })
+    Ok(Scene {
+        objects,
+        atlas: plan,
+    })
 }
 
 /// How far (metres) an object's footprint stays from a reachable grid point:
@@ -273,7 +304,12 @@ const OVERHEAD: f64 = 1.6;
 /// A cut moves the one face nearest the cell (the side that keeps more
 /// area), so the box keeps its far side (against the wall) and its height.
 /// An object whose position is itself on a reachable cell is left alone.
-fn keep_out_of_reachable_cells(objects: &mut [SceneObject], layout: &Layout, floor_y: f64) {
+fn keep_out_of_reachable_cells(
+    objects: &mut [SceneObject],
+    layout: &Layout,
+    floor_y: f64,
+    skip: &HashSet<usize>,
+) {
     let mut cells: Vec<(i32, i32)> = layout.cells.iter().copied().collect();
     cells.sort_unstable();
     let points: Vec<(f64, f64)> = cells
@@ -281,8 +317,11 @@ fn keep_out_of_reachable_cells(objects: &mut [SceneObject], layout: &Layout, flo
         .map(|&(gx, gz)| (gx as f64 * GRID, gz as f64 * GRID))
         .collect();
     let m = AGENT_CLEARANCE;
-    for o in objects.iter_mut() {
-        if o.kind != Kind::Object || o.center[1] - o.half[1] > floor_y + OVERHEAD {
+    for (k, o) in objects.iter_mut().enumerate() {
+        if o.kind != Kind::Object
+            || o.center[1] - o.half[1] > floor_y + OVERHEAD
+            || skip.contains(&k)
+        {
             continue;
         }
         let (s, c) = o.yaw_deg.to_radians().sin_cos();
@@ -376,6 +415,7 @@ mod tests {
             kind: Kind::Object,
             container: None,
             hidden: false,
+            asset: None,
         }
     }
 
@@ -386,7 +426,7 @@ mod tests {
         let layout = Layout::from_points(&[(0.0, 0.0), (-0.25, 0.0)]).unwrap();
         for yaw in [0.0, 90.0, 180.0, 270.0] {
             let mut objs = vec![object([0.5, 0.9, 0.0], [0.5, 0.9, 0.5], yaw)];
-            keep_out_of_reachable_cells(&mut objs, &layout, 0.0);
+            keep_out_of_reachable_cells(&mut objs, &layout, 0.0, &HashSet::new());
             let o = &objs[0];
             let near = o.center[0]
                 - if yaw == 0.0 || yaw == 180.0 {
@@ -409,12 +449,12 @@ mod tests {
         }
         // Hanging over the agent (bottom 1.7 m up): left alone.
         let mut objs = vec![object([0.5, 2.0, 0.0], [0.5, 0.3, 0.5], 0.0)];
-        keep_out_of_reachable_cells(&mut objs, &layout, 0.0);
+        keep_out_of_reachable_cells(&mut objs, &layout, 0.0, &HashSet::new());
         assert_eq!(objs[0].half[0], 0.5);
         // Standing on a reachable cell itself: nothing sensible to cut.
         let alone = Layout::from_points(&[(0.0, 0.0)]).unwrap();
         let mut objs = vec![object([0.0, 0.3, 0.0], [0.1, 0.3, 0.1], 0.0)];
-        keep_out_of_reachable_cells(&mut objs, &alone, 0.0);
+        keep_out_of_reachable_cells(&mut objs, &alone, 0.0, &HashSet::new());
         assert_eq!(objs[0].half, [0.1, 0.3, 0.1]);
     }
 

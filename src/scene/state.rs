@@ -285,6 +285,12 @@ pub fn is_slice_id(id: &str) -> bool {
     id.split('|').count() > 4 && id.rsplit('|').next().is_some_and(|l| l.contains("Sliced"))
 }
 
+/// Another object's centre this near (horizontally, metres) takes a spawn
+/// point.
+pub const SPAWN_TAKEN: f64 = 0.1;
+/// ... and at most this far above or below it.
+pub const SPAWN_TAKEN_DY: f64 = 0.2;
+
 /// The object held before each step (`steps.held_object`): set by a
 /// `PickupObject`, cleared by a `PutObject`, as in [`SceneState`].
 pub fn held_objects(ep: &Episode) -> Vec<Option<String>> {
@@ -412,15 +418,71 @@ impl SceneState {
             Action::OpenObject => {
                 if let Some(o) = obj {
                     self.open.insert(o);
+                    self.set_static_box(o, true);
                 }
             }
             Action::CloseObject => {
                 if let Some(o) = obj {
                     self.open.remove(&o);
+                    self.set_static_box(o, false);
                 }
             }
             _ => {}
         }
+    }
+
+    /// Draws static object `o` as the atlas's box of it open or closed,
+    /// when the atlas has that box (else it keeps its box).
+    fn set_static_box(&mut self, o: usize, open: bool) {
+        let Some(plan) = self.scene.atlas.clone() else {
+            return;
+        };
+        let x = &mut self.scene.objects[o];
+        let Some(fit) = plan.statics.get(&x.id) else {
+            return;
+        };
+        let b = if open { fit.open.as_ref() } else { Some(&fit.closed) };
+        let (Some(b), Some((_, px, py, pz))) = (b, crate::alfred::object_id::parse_object_id(&x.id))
+        else {
+            return;
+        };
+        x.center = [px + b.offset[0], py + b.offset[1], pz + b.offset[2]];
+        x.half = b.half;
+    }
+
+    /// The atlas's spawn point of receptacle `r` for a put of `o` from an
+    /// eye at `eye`: the nearest one whose place no other object of the
+    /// scene takes (the nearest of all when every one is taken); `None`
+    /// when the atlas has no spawn points for `r`.
+    fn spawn_point(&self, o: usize, r: usize, eye: [f64; 3]) -> Option<[f64; 3]> {
+        let plan = self.scene.atlas.as_ref()?;
+        let points = plan.spawns.get(&self.scene.objects[r].id)?;
+        let d2 = |p: &[f64; 3]| {
+            (p[0] - eye[0]).powi(2) + (p[1] - eye[1]).powi(2) + (p[2] - eye[2]).powi(2)
+        };
+        let mut order: Vec<usize> = (0..points.len()).collect();
+        order.sort_by(|&a, &b| d2(&points[a]).total_cmp(&d2(&points[b])).then(a.cmp(&b)));
+        let vol = |x: &SceneObject| x.half[0] * x.half[1] * x.half[2];
+        let r_vol = vol(&self.scene.objects[r]);
+        let taken = |p: &[f64; 3]| {
+            self.scene.objects.iter().enumerate().any(|(k, x)| {
+                k != o
+                    && k != r
+                    && x.kind == Kind::Object
+                    && !x.hidden
+                    && vol(x) < r_vol
+                    && (x.center[0] - p[0]).hypot(x.center[2] - p[2]) < SPAWN_TAKEN
+                    && (x.center[1] - p[1]).abs() < SPAWN_TAKEN_DY
+            })
+        };
+        let first = *order.first()?;
+        Some(
+            order
+                .iter()
+                .map(|&i| points[i])
+                .find(|p| !taken(p))
+                .unwrap_or(points[first]),
+        )
     }
 
     fn contains_centre(&self, o: usize, k: usize) -> bool {
@@ -498,7 +560,10 @@ impl SceneState {
             eye_y,
             seen,
         };
-        let to = place(&rules.put_rule(&class), &ctx);
+        let eye = [pose.x(), eye_y, pose.z()];
+        let to = self
+            .spawn_point(o, r, eye)
+            .unwrap_or_else(|| place(&rules.put_rule(&class), &ctx));
         let from = self.scene.objects[o].center;
         let d = [to[0] - from[0], to[1] - from[1], to[2] - from[2]];
         for &k in &self.carried {
@@ -534,13 +599,22 @@ impl SceneState {
         self.scene.objects[o].hidden = true;
         let size = rules.size(&class);
         let half = [size[0] / 2.0, size[1] / 2.0, size[2] / 2.0];
+        let layout = self
+            .scene
+            .atlas
+            .as_ref()
+            .zip(whole.asset.as_ref())
+            .and_then(|(p, a)| p.slices.get(a))
+            .cloned();
         for i in indices {
             let id = format!("{prefix}{i}");
             if self.index.contains_key(&id) {
                 continue;
             }
-            let offset = rule
-                .and_then(|r| r.offsets.get(&i).copied().or(Some(r.default)))
+            let offset = layout
+                .as_ref()
+                .and_then(|l| l.get(&i).copied())
+                .or_else(|| rule.map(|r| r.offsets.get(&i).copied().unwrap_or(r.default)))
                 .unwrap_or([0.0; 3]);
             let center = slice_center(offset, whole.center, whole.yaw_deg);
             self.index.insert(id.clone(), self.scene.objects.len());
@@ -558,6 +632,7 @@ impl SceneState {
                 kind: Kind::Object,
                 container: whole.container,
                 hidden: false,
+                asset: None,
             });
         }
     }
@@ -629,6 +704,7 @@ mod tests {
             kind: Kind::Object,
             container: None,
             hidden: false,
+            asset: None,
         }
     }
 
@@ -642,6 +718,7 @@ mod tests {
                 object(APPLE, [-1.0, 0.95, 0.0], [0.04, 0.04, 0.04]),
                 object(FRIDGE, [0.0, 0.9, 2.0], [0.4, 0.9, 0.4]),
             ],
+            atlas: None,
         }
     }
 

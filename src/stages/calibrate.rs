@@ -1,16 +1,19 @@
 //! The `calibrate` stage: fits the proxy's size table from one set of
 //! splits and measures the proxy's fidelity on another.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashSet};
 use std::path::PathBuf;
 
 use crate::alfred::source::{read_episode_full, EpisodeRef};
 use crate::alfred::traj::{Episode, Parsed, Reason, Rejection};
 use crate::detect::oracle::OracleDetector;
+use crate::fit::atlas::{fit_atlas, observations, plan_cells, Observation, PlanObservations};
 use crate::fit::fidelity::{
-    fidelity_markdown, fidelity_samples, fit, fit_put_rules, fit_slice_rules, held_detections,
-    refine, rule_samples, size_samples, ClassSamples, FidelitySample,
+    fidelity_markdown, fidelity_samples, figures, fit, fit_put_rules, fit_slice_rules,
+    held_detections, pose_keys, refine, rule_samples, size_samples, ClassSamples, FidelitySample,
+    PoseKey, FIRST, STATE_KINDS,
 };
+use crate::scene::atlas::Atlas;
 use crate::io::write_atomic;
 use crate::pipeline::driver::{Episodes, Keep, Read};
 use crate::pipeline::report::RunReport;
@@ -39,6 +42,11 @@ pub struct CalibrateConfig {
     pub samples_out: Option<PathBuf>,
     /// Render-in-the-loop refinement passes on the fit splits.
     pub refine: usize,
+    /// Write the scene atlas fitted on the fit splits here.
+    pub atlas_out: Option<PathBuf>,
+    /// Folds (by episode) of the k-fold figure on the fit splits in the
+    /// report (0: none).
+    pub folds: usize,
     /// Largest episode file read, in MB.
     pub max_file_mb: u64,
 }
@@ -82,14 +90,17 @@ fn over_episodes<T: Send>(
     Ok(out)
 }
 
-/// Applies `f` to the scene of every usable episode of `all` (in order).
-fn over_scenes<T: Send>(
+/// Applies `f` to the scene of every usable episode of `all` (in order),
+/// drawn with the atlas `atlas(ep)` names.
+#[allow(clippy::too_many_arguments)]
+fn over_scenes<'a, T: Send>(
     episodes: &Episodes,
     all: &[EpisodeRef],
     ctx: &StageCtx,
     report: &mut RunReport,
     plans: &FloorPlans,
     table: &SizeTable,
+    atlas: impl Fn(&Episode) -> Option<&'a Atlas> + Sync + Send,
     f: impl Fn(&Episode, Scene) -> Vec<T> + Sync + Send,
 ) -> Result<Vec<T>, StageError> {
     over_episodes(episodes, all, ctx, report, |ep| {
@@ -97,11 +108,30 @@ fn over_scenes<T: Send>(
         let Ok((layout, receptacles)) = fp.as_ref() else {
             return Vec::new();
         };
-        match assemble(ep, receptacles, layout, table) {
+        match assemble(ep, receptacles, layout, table, atlas(ep)) {
             Ok(scene) => f(ep, scene),
             Err(_) => Vec::new(),
         }
     })
+}
+
+/// The fold (of `folds`) an episode belongs to: FNV-1a of its task_id.
+fn fold_of(task_id: &str, folds: usize) -> usize {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in task_id.bytes() {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    (h % folds.max(1) as u64) as usize
+}
+
+/// What one fit episode gives the atlas and the new-pose index.
+struct AtlasEpisode {
+    floor_plan: String,
+    fold: usize,
+    observations: Vec<Observation>,
+    cells: (Vec<(f64, f64)>, f64),
+    keys: Vec<PoseKey>,
 }
 
 /// Passes of fitting the state rules: a put onto a moved receptacle
@@ -152,14 +182,17 @@ pub fn run(
         &cfg.layouts,
         crate::alfred::source::cap_bytes(cfg.max_file_mb),
     );
-    let fidelity =
-        |all: &[EpisodeRef], table: &SizeTable, on: &Episodes, report: &mut RunReport| {
-            over_scenes(on, all, ctx, report, &plans, table, |ep, scene| {
-                fidelity_samples(ep, scene, table, &ProxyRenderer, &OracleDetector)
-            })
-        };
     for _ in 0..cfg.refine {
-        let s = fidelity(&refs, &table, &fit_on, &mut report)?;
+        let s = over_scenes(
+            &fit_on,
+            &refs,
+            ctx,
+            &mut report,
+            &plans,
+            &table,
+            |_| None,
+            |ep, scene| fidelity_samples(ep, scene, &table, &ProxyRenderer, &OracleDetector, None),
+        )?;
         table = refine(table, &s, 3);
     }
     // Where put objects and slices lie: fitted from the boxes of the later
@@ -172,6 +205,7 @@ pub fn run(
             &mut report,
             &plans,
             &table,
+            |_| None,
             |ep, scene| rule_samples(ep, scene, &table),
         )?;
         let (placements, default_placement) = fit_put_rules(&samples, 3);
@@ -182,9 +216,55 @@ pub fn run(
     let mut text = serde_json::to_string_pretty(&table).expect("JSON serialises");
     text.push('\n');
     write_atomic(&cfg.out, text.as_bytes())?;
+    if cfg.atlas_out.is_none() && cfg.report_split.is_none() {
+        return Ok((table, None, report));
+    }
+    // The scene atlas: every fit episode's observations, grouped by floor
+    // plan in path order.
+    let folds = cfg.folds;
+    let per_episode = over_episodes(&fit_on, &refs, ctx, &mut report, |ep| {
+        let fp = plans.get(&ep.floor_plan);
+        let Ok((layout, receptacles)) = fp.as_ref() else {
+            return Vec::new();
+        };
+        let Ok(scene) = assemble(ep, receptacles, layout, &table, None) else {
+            return Vec::new();
+        };
+        vec![AtlasEpisode {
+            floor_plan: ep.floor_plan.clone(),
+            fold: fold_of(&ep.task_id, folds),
+            observations: observations(ep, scene, &table),
+            cells: plan_cells(layout, ep.init_y - crate::geometry::AGENT_CENTRE_HEIGHT),
+            keys: pose_keys(ep),
+        }]
+    })?;
+    let mut by_plan: BTreeMap<String, PlanObservations> = BTreeMap::new();
+    let mut cells: BTreeMap<String, (Vec<(f64, f64)>, f64)> = BTreeMap::new();
+    let mut fold_of_episode: Vec<usize> = Vec::new();
+    let mut keys: Vec<Vec<PoseKey>> = Vec::new();
+    for (e, a) in per_episode.into_iter().enumerate() {
+        cells.entry(a.floor_plan.clone()).or_insert(a.cells);
+        let list = by_plan.entry(a.floor_plan).or_default();
+        list.extend(a.observations.into_iter().map(|o| (e, o)));
+        fold_of_episode.push(a.fold);
+        keys.push(a.keys);
+    }
+    let atlas_source = |what: &str| {
+        format!(
+            "alfred-prep calibrate {}: scene atlas (fit {}) over {}{what}",
+            env!("CARGO_PKG_VERSION"),
+            crate::fit::atlas::FIT_VERSION,
+            cfg.fit_splits.join(","),
+        )
+    };
+    let atlas = fit_atlas(&by_plan, &cells, &|_| true, atlas_source(""));
+    if let Some(p) = &cfg.atlas_out {
+        write_atomic(p, &atlas.to_zstd())?;
+    }
     let Some(split) = &cfg.report_split else {
         return Ok((table, None, report));
     };
+    let seen: HashSet<PoseKey> = keys.iter().flatten().cloned().collect();
     let held_out = Episodes::new(
         "report",
         &cfg.data,
@@ -192,16 +272,58 @@ pub fn run(
         Keep::WithPlan,
         crate::alfred::source::cap_bytes(cfg.max_file_mb),
     );
-    let refs = held_out.list()?;
+    let held_refs = held_out.list()?;
     let mut held_report = RunReport::default();
-    let all = fidelity(&refs, &table, &held_out, &mut held_report)?;
+    let judge_held = |atlas: Option<&Atlas>, report: &mut RunReport| {
+        judge(
+            (&held_out, &held_refs, ctx, report),
+            (&plans, &table),
+            &[atlas],
+            &[&seen],
+            1,
+        )
+    };
+    let with_atlas = judge_held(Some(&atlas), &mut held_report)?;
+    let without = judge_held(None, &mut held_report)?;
+    // k-fold on the fit splits: each episode judged under the atlas and
+    // new-pose index of the other folds.
+    let mut kfold: Vec<FidelitySample> = Vec::new();
+    if folds >= 2 {
+        let fold_atlases: Vec<Atlas> = (0..folds)
+            .map(|f| {
+                fit_atlas(
+                    &by_plan,
+                    &cells,
+                    &|e| fold_of_episode[e] != f,
+                    atlas_source(&format!(", all but fold {f} of {folds}")),
+                )
+            })
+            .collect();
+        let fold_seen: Vec<HashSet<PoseKey>> = (0..folds)
+            .map(|f| {
+                keys.iter()
+                    .zip(&fold_of_episode)
+                    .filter(|(_, g)| **g != f)
+                    .flat_map(|(k, _)| k.iter().cloned())
+                    .collect()
+            })
+            .collect();
+        kfold = judge(
+            (&fit_on, &refs, ctx, &mut report),
+            (&plans, &table),
+            &fold_atlases.iter().map(Some).collect::<Vec<_>>(),
+            &fold_seen.iter().collect::<Vec<_>>(),
+            folds,
+        )?;
+    }
     let held = over_scenes(
         &held_out,
-        &refs,
+        &held_refs,
         ctx,
         &mut held_report,
         &plans,
         &table,
+        |_| Some(&atlas),
         |ep, scene| {
             vec![held_detections(
                 ep,
@@ -214,16 +336,90 @@ pub fn run(
     )?
     .into_iter()
     .fold((0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
-    let md = fidelity_markdown(&all, split, held);
+    let mut md = fidelity_markdown(&with_atlas, split, held);
+    md += &atlas_comparison(split, &with_atlas, &without, &kfold, folds, &cfg.fit_splits);
     if let Some(p) = &cfg.report_out {
         write_atomic(p, md.as_bytes())?;
     }
     if let Some(p) = &cfg.samples_out {
         let mut csv = FidelitySample::CSV_HEADER.to_string();
-        for s in &all {
+        for s in &with_atlas {
             csv.push_str(&s.csv_line());
         }
         write_atomic(p, csv.as_bytes())?;
     }
     Ok((table, Some(md), report))
+}
+
+/// The fidelity samples of every episode of `on`, each judged under
+/// `atlases[k]` and `seens[k]`, k its fold of `folds` (or 0 for a single
+/// atlas).
+fn judge(
+    (on, all, ctx, report): (&Episodes, &[EpisodeRef], &StageCtx, &mut RunReport),
+    (plans, table): (&FloorPlans, &SizeTable),
+    atlases: &[Option<&Atlas>],
+    seens: &[&HashSet<PoseKey>],
+    folds: usize,
+) -> Result<Vec<FidelitySample>, StageError> {
+    let pick = |ep: &Episode| {
+        if atlases.len() == 1 {
+            0
+        } else {
+            fold_of(&ep.task_id, folds)
+        }
+    };
+    over_scenes(
+        on,
+        all,
+        ctx,
+        report,
+        plans,
+        table,
+        |ep| atlases[pick(ep)],
+        |ep, scene| {
+            fidelity_samples(
+                ep,
+                scene,
+                table,
+                &ProxyRenderer,
+                &OracleDetector,
+                Some(seens[pick(ep)]),
+            )
+        },
+    )
+}
+
+/// The atlas's figures side by side: the held-out split with and without
+/// it, and the k-fold figure on the fit splits; each kind overall and on
+/// its new-pose subset.
+fn atlas_comparison(
+    split: &str,
+    with_atlas: &[FidelitySample],
+    without: &[FidelitySample],
+    kfold: &[FidelitySample],
+    folds: usize,
+    fit_splits: &[String],
+) -> String {
+    let mut md = format!(
+        "\n## The scene atlas\n\nEach kind overall and on its new-pose subset (no fit episode interacted with the same object or asset from that pose).\n\n\
+         | set | kind | targets | detected % | centre inside % | median IoU |\n|---|---|---|---|---|---|\n"
+    );
+    let mut sets: Vec<(String, &[FidelitySample])> = vec![
+        (format!("{split}, atlas"), with_atlas),
+        (format!("{split}, class-level only"), without),
+    ];
+    if folds >= 2 {
+        sets.push((format!("{}, {folds}-fold by episode, atlas", fit_splits.join(",")), kfold));
+    }
+    for (name, samples) in sets {
+        for kind in std::iter::once(FIRST).chain(STATE_KINDS) {
+            let all: Vec<&FidelitySample> = samples.iter().filter(|s| s.kind == kind).collect();
+            let new: Vec<&FidelitySample> = all.iter().copied().filter(|s| s.new_pose).collect();
+            md += &format!("| {name} | {kind} | {} |\n", figures(&all));
+            if kind != STATE_KINDS[2] {
+                md += &format!("| {name} | {kind}, new pose | {} |\n", figures(&new));
+            }
+        }
+    }
+    md
 }

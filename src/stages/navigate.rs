@@ -85,6 +85,10 @@ pub struct NavigateConfig {
     pub size_table: String,
     /// The size table file (`None`: the committed one).
     pub sizes: Option<PathBuf>,
+    /// The scene atlas drawn with.
+    pub atlas: crate::scene::atlas::AtlasChoice,
+    /// The committed atlas's digest, when it is the one drawn with.
+    pub atlas_digest: Option<String>,
     /// Extra walkable cells: JSON `{"FloorPlan8": [[gx, gz], ...]}`.
     pub grid: Option<PathBuf>,
     /// Files the agent's command line names (its script): inputs, so an
@@ -119,6 +123,7 @@ impl StageConfig for NavigateConfig {
             ("--layouts", self.layouts.as_path()),
         ];
         v.extend(self.sizes.as_deref().map(|p| ("--sizes", p)));
+        v.extend(self.atlas.file().map(|p| ("--atlas", p)));
         v.extend(self.grid.as_deref().map(|p| ("--grid", p)));
         v.extend(self.agent_files.iter().map(|p| ("--agent", p.as_path())));
         v
@@ -356,6 +361,7 @@ struct World<'a> {
     renderer: Box<dyn Renderer>,
     detector: Box<dyn Detector>,
     sizes: SizeTable,
+    atlas: Option<Arc<crate::scene::atlas::Atlas>>,
     plans: FloorPlans,
     grids: Mutex<HashMap<String, Grid>>,
     expert_cells: HashMap<String, HashSet<(i32, i32)>>,
@@ -542,6 +548,7 @@ fn work(r: &crate::alfred::source::EpisodeRef, world: &World) -> Read<Work> {
         &world.cfg.source,
         &world.plans,
         &world.sizes,
+        world.atlas.as_deref(),
         || Ok(None),
         |ep, layout, initial| walk_episode(r, world, ep, layout, initial),
     )
@@ -641,6 +648,7 @@ pub fn run(cfg: &NavigateConfig, ctx: &StageCtx) -> Result<NavigateSummary, Stag
         renderer: cfg.renderer.build(),
         detector: cfg.detector.build(),
         sizes: SizeTable::load(cfg.sizes.as_deref(), cap)?,
+        atlas: cfg.atlas.load(cap)?,
         plans: FloorPlans::new(&cfg.layouts, cap),
         grids: Mutex::new(HashMap::new()),
         expert_cells: index.expert_cells,

@@ -27,7 +27,8 @@ use crate::pipeline::stage::{by_name, Outcome, StageConfig, StageCtx};
 use crate::pipeline::StageError;
 use crate::render::{Renderer, RendererKind};
 use crate::replay::replay;
-use crate::scene::sizes::{SizeFileError, SizeTable};
+use crate::scene::atlas::{Atlas, AtlasChoice};
+use crate::scene::sizes::SizeTable;
 use crate::scene::state::EpisodeScene;
 use crate::scene::FloorPlans;
 use crate::schema;
@@ -74,6 +75,10 @@ pub struct PanoramasConfig {
     /// The file the size table is read from (`None`: the committed one).
     #[serde(rename = "sizes")]
     pub sizes_file: Option<PathBuf>,
+    /// The scene atlas drawn with (`none`: class-level geometry only).
+    pub atlas: AtlasChoice,
+    /// The committed atlas's digest, when it is the one drawn with.
+    pub atlas_digest: Option<String>,
     /// Episodes per shard.
     pub episodes_per_shard: usize,
     /// Write one MCAP per episode under `OUT/frames/<split>/`.
@@ -90,15 +95,18 @@ pub struct Tools {
     pub detector: Box<dyn Detector>,
     /// The size table.
     pub sizes: SizeTable,
+    /// The scene atlas.
+    pub atlas: Option<std::sync::Arc<Atlas>>,
 }
 
 impl Tools {
     /// Builds what `cfg` names.
-    pub fn of(cfg: &PanoramasConfig) -> Result<Tools, SizeFileError> {
+    pub fn of(cfg: &PanoramasConfig) -> Result<Tools, StageError> {
         Ok(Tools {
             renderer: cfg.renderer.build(),
             detector: cfg.detector.build(),
             sizes: SizeTable::load(cfg.sizes_file.as_deref(), cfg.source.cap())?,
+            atlas: cfg.atlas.load(cfg.source.cap())?,
         })
     }
 }
@@ -121,6 +129,7 @@ impl StageConfig for PanoramasConfig {
             ("--layouts", &self.layouts),
         ];
         v.extend(self.sizes_file.as_deref().map(|p| ("--sizes", p)));
+        v.extend(self.atlas.file().map(|p| ("--atlas", p)));
         v
     }
     fn out(&self) -> &Path {
@@ -338,6 +347,7 @@ fn work(
         &cfg.source,
         plans,
         &tools.sizes,
+        tools.atlas.as_deref(),
         || Ok(None),
         |ep, _, scene| render_episode(r, rel, ep, cfg, tools, scene, staging_root),
     )

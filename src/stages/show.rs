@@ -40,6 +40,10 @@ pub struct ShowConfig {
     pub out: PathBuf,
     /// The size table's source line (the committed table's).
     pub size_table: String,
+    /// The scene atlas drawn with.
+    pub atlas: crate::scene::atlas::AtlasChoice,
+    /// The committed atlas's digest, when it is the one drawn with.
+    pub atlas_digest: Option<String>,
 }
 
 impl StageConfig for ShowConfig {
@@ -50,10 +54,12 @@ impl StageConfig for ShowConfig {
         &[("", "the eight views of one step, boxes and goal arrow")];
 
     fn inputs(&self) -> Vec<(&'static str, &Path)> {
-        vec![
+        let mut v = vec![
             ("--data", self.data.as_path()),
-            ("--layouts", &self.layouts),
-        ]
+            ("--layouts", self.layouts.as_path()),
+        ];
+        v.extend(self.atlas.file().map(|p| ("--atlas", p)));
+        v
     }
     fn out(&self) -> &Path {
         &self.out
@@ -128,6 +134,7 @@ pub fn picture(
     t: usize,
     layouts: &std::path::Path,
     sizes: &SizeTable,
+    atlas: Option<&crate::scene::atlas::Atlas>,
     cap: u64,
 ) -> Result<Vec<u8>, ShowError> {
     if t >= ep.low.len() {
@@ -143,7 +150,7 @@ pub fn picture(
         Ok(v) => v,
         Err(e) => return Err(e.clone().into()),
     };
-    let initial = assemble(ep, receptacles, layout, sizes)?;
+    let initial = assemble(ep, receptacles, layout, sizes, atlas)?;
     let (poses, last) = replay(ep);
     let pose = poses[t];
     // The scene as the expert left it before step t.
@@ -251,7 +258,15 @@ pub fn picture(
 pub fn run(cfg: &ShowConfig, ctx: &StageCtx) -> Result<(), ShowError> {
     let ep = find(cfg)?;
     let cap = crate::alfred::source::cap_bytes(cfg.max_file_mb);
-    let png = picture(&ep, cfg.t, &cfg.layouts, &SizeTable::embedded(), cap)?;
+    let atlas = cfg.atlas.load(cap).map_err(StageError::from)?;
+    let png = picture(
+        &ep,
+        cfg.t,
+        &cfg.layouts,
+        &SizeTable::embedded(),
+        atlas.as_deref(),
+        cap,
+    )?;
     write_atomic_in(&cfg.out, &png, ctx.tmp_dir.as_deref()).map_err(StageError::from)?;
     Ok(())
 }

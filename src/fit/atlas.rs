@@ -1,0 +1,818 @@
+//! Fitting the scene atlas (contract §4) from the train split: every
+//! interaction stores THOR's box of its target from a known camera, so
+//!
+//! - a static object (its id is the same in every episode of its floor
+//!   plan) gets the 3D box whose projections best match all of its stored
+//!   boxes, the class-level box filling what the views leave open;
+//! - a movable asset (`objectName`) gets half extents in its own frame and
+//!   its centre's offset from its pivot, from its views in every episode at
+//!   its known pose there (a multi-view fit);
+//! - a receptacle gets spawn points: each later pickup of an object put in
+//!   it, back-projected from that pickup's camera at the depth where the
+//!   object's box best matches the stored box;
+//! - a sliced asset gets each slice's offset from the whole, the same way.
+//!
+//! Boxes are fitted by minimising a robust reprojection loss (a stored box
+//! is the visible part: occluded edges must not drag the fit) plus a prior
+//! pulling towards the class-level box, by a deterministic pattern search.
+
+use std::collections::{BTreeMap, HashMap, HashSet};
+
+use rayon::prelude::*;
+
+use crate::alfred::object_id::{object_id, parse_object_id};
+use crate::alfred::traj::Episode;
+use crate::geometry::{view_camera, Action, Camera, GRID, IMAGE_SIZE};
+use crate::replay::replay;
+use crate::scene::atlas::{mm, to_local, to_world, Atlas, BoxFit, PlanAtlas, StaticFit};
+use crate::scene::sizes::{median, SizeTable};
+use crate::scene::state::{is_slice_id, EpisodeScene, Placed};
+use crate::scene::{Kind, Scene};
+
+/// Version of the atlas fitting method, recorded in the atlas.
+pub const FIT_VERSION: u32 = 1;
+
+/// One stored box of an entity from a known camera; the entity's frame
+/// there is `anchor` (its id position or pivot) turned by `yaw`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct View {
+    /// The camera (view 0 of the interaction's pose).
+    pub cam: Camera,
+    /// THOR's box, inclusive corners.
+    pub bbox: [i32; 4],
+    /// The entity's reference point in this episode.
+    pub anchor: [f64; 3],
+    /// The entity's yaw in this episode, degrees.
+    pub yaw: f64,
+}
+
+/// What one train episode tells the atlas.
+#[derive(Debug, Clone)]
+pub enum Observation {
+    /// A static object (closed or open) seen at an interaction.
+    Static {
+        /// Object id.
+        id: String,
+        /// Open when seen.
+        open: bool,
+        /// The view.
+        view: View,
+        /// The class-level box (centre offset from the id, half extents).
+        prior: ([f64; 3], [f64; 3]),
+    },
+    /// A movable asset at its initial pose.
+    Asset {
+        /// `objectName`.
+        asset: String,
+        /// The view.
+        view: View,
+        /// The class-level box in its frame.
+        prior: ([f64; 3], [f64; 3]),
+    },
+    /// A later pickup of an object put into a static receptacle.
+    Put {
+        /// The receptacle id.
+        receptacle: String,
+        /// The object's asset, if movable.
+        asset: Option<String>,
+        /// Its class-level half extents.
+        half: [f64; 3],
+        /// Its yaw (its initial one).
+        yaw: f64,
+        /// The pickup's camera and box.
+        cam: Camera,
+        /// THOR's box at the pickup.
+        bbox: [i32; 4],
+    },
+    /// A pickup of a slice of an asset sliced at its initial pose.
+    Slice {
+        /// The whole object's asset.
+        asset: String,
+        /// The slice index.
+        index: u32,
+        /// The whole object's pivot and yaw.
+        whole: ([f64; 3], f64),
+        /// The whole's class-level centre offset (its frame).
+        whole_prior: [f64; 3],
+        /// The slice's half extents.
+        half: [f64; 3],
+        /// The pickup's camera.
+        cam: Camera,
+        /// THOR's box.
+        bbox: [i32; 4],
+    },
+}
+
+/// An entity for the "new pose" index: the asset of a movable object,
+/// else the object id (contract §4).
+pub fn entity_of(ep: &Episode, id: &str) -> String {
+    if let (Some((ty, x, y, z)), Some(Ok(poses))) = (parse_object_id(id), &ep.object_poses) {
+        if id.split('|').count() == 4 {
+            let mut best: Option<(f64, &str)> = None;
+            for p in poses {
+                let d = (p.position[0] - x).abs()
+                    + (p.position[1] - y).abs()
+                    + (p.position[2] - z).abs();
+                let same = p.object_name.split('_').next() == Some(ty);
+                if same && d < 0.05 && best.is_none_or(|b| d < b.0) {
+                    best = Some((d, &p.object_name));
+                }
+            }
+            if let Some((_, a)) = best {
+                return format!("asset:{a}");
+            }
+        }
+    }
+    format!("id:{id}")
+}
+
+/// What one train episode tells the atlas, in the order of its
+/// interactions. `initial` is its class-level scene, `rules` the class
+/// rules the scene follows the expert with (where a put object lies is
+/// known only through them, so only the interactions whose target lies
+/// where the episode started it, or where a put or a slice left it, are
+/// taken).
+pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Observation> {
+    let (poses, _) = replay(ep);
+    // Movable objects: id -> (asset, pivot, yaw).
+    let mut movable: HashMap<String, (String, [f64; 3], f64)> = HashMap::new();
+    if let Some(Ok(ps)) = &ep.object_poses {
+        for p in ps {
+            let ty = p.object_name.split('_').next().unwrap_or(&p.object_name);
+            let id = object_id(ty, p.position[0], p.position[1], p.position[2]);
+            movable
+                .entry(id)
+                .or_insert((p.object_name.clone(), p.position, p.rotation[1]));
+        }
+    }
+    let boxes: HashMap<String, ([f64; 3], [f64; 3])> = initial
+        .objects
+        .iter()
+        .filter(|o| o.kind == Kind::Object)
+        .map(|o| (o.id.clone(), (o.center, o.half)))
+        .collect();
+    let mut walk = EpisodeScene::new(ep, initial, &poses, rules);
+    let mut open: HashSet<String> = HashSet::new();
+    // Objects lying where a put into a static receptacle left them.
+    let mut put_in: HashMap<String, String> = HashMap::new();
+    // Whole objects sliced where the episode started them: id -> asset.
+    let mut sliced: HashMap<String, String> = HashMap::new();
+    let mut picked: HashSet<String> = HashSet::new();
+    let mut held: Option<String> = None;
+    let mut out = Vec::new();
+    for it in &ep.interactions {
+        let action = ep.low[it.t].action;
+        let target = if action == Action::PutObject {
+            it.receptacle_id.clone()
+        } else {
+            it.object_id.clone()
+        };
+        let state = walk.at(it.t);
+        if let (Some(t), Some(bbox)) = (&target, it.bbox) {
+            let cam = view_camera(&poses[it.t], ep.init_y, 0);
+            let ok_box = bbox[2] >= bbox[0] && bbox[3] >= bbox[1];
+            let initial_place = matches!(state.placed(t), Some(Placed::Initial));
+            if !ok_box {
+            } else if let Some((asset, pivot, yaw)) = movable.get(t) {
+                if initial_place && !picked.contains(t) {
+                    if let Some((c, h)) = boxes.get(t) {
+                        let d = [c[0] - pivot[0], c[1] - pivot[1], c[2] - pivot[2]];
+                        out.push(Observation::Asset {
+                            asset: asset.clone(),
+                            view: View {
+                                cam,
+                                bbox,
+                                anchor: *pivot,
+                                yaw: *yaw,
+                            },
+                            prior: (to_local(d, *yaw), *h),
+                        });
+                    }
+                } else if let (Some(r), Action::PickupObject) = (put_in.get(t), action) {
+                    if let Some((_, h)) = boxes.get(t) {
+                        out.push(Observation::Put {
+                            receptacle: r.clone(),
+                            asset: Some(asset.clone()),
+                            half: *h,
+                            yaw: *yaw,
+                            cam,
+                            bbox,
+                        });
+                    }
+                }
+            } else if is_slice_id(t) {
+                let whole = t.rsplit_once('|').map(|(w, _)| w.to_string());
+                let index = t
+                    .rsplit_once('_')
+                    .and_then(|(_, n)| n.parse::<u32>().ok());
+                let first = action == Action::PickupObject && !picked.contains(t);
+                if let (Some(w), Some(index), true) = (whole, index, first) {
+                    if let (Some(asset), Some((pivot, yaw)), Some((c, _))) = (
+                        sliced.get(&w),
+                        movable.get(&w).map(|m| (m.1, m.2)),
+                        boxes.get(&w),
+                    ) {
+                        let s = rules.size(&crate::scene::class_of(t));
+                        let d = [c[0] - pivot[0], c[1] - pivot[1], c[2] - pivot[2]];
+                        out.push(Observation::Slice {
+                            asset: asset.clone(),
+                            index,
+                            whole: (pivot, yaw),
+                            whole_prior: to_local(d, yaw),
+                            half: [s[0] / 2.0, s[1] / 2.0, s[2] / 2.0],
+                            cam,
+                            bbox,
+                        });
+                    }
+                }
+            } else if let Some((_, x, y, z)) = parse_object_id(t) {
+                if let Some((c, h)) = boxes.get(t) {
+                    out.push(Observation::Static {
+                        id: t.clone(),
+                        open: open.contains(t),
+                        view: View {
+                            cam,
+                            bbox,
+                            anchor: [x, y, z],
+                            yaw: 0.0,
+                        },
+                        prior: ([c[0] - x, c[1] - y, c[2] - z], *h),
+                    });
+                }
+            }
+        }
+        match (action, &it.object_id) {
+            (Action::PickupObject, Some(o)) => {
+                picked.insert(o.clone());
+                put_in.remove(o);
+                held = Some(o.clone());
+            }
+            (Action::PutObject, _) => {
+                if let (Some(o), Some(r)) = (held.take(), &it.receptacle_id) {
+                    // Spawn points are kept for static receptacles only (a
+                    // movable one lies elsewhere in each episode).
+                    if !movable.contains_key(r) {
+                        put_in.insert(o, r.clone());
+                    }
+                }
+            }
+            (Action::OpenObject, Some(o)) => {
+                open.insert(o.clone());
+            }
+            (Action::CloseObject, Some(o)) => {
+                open.remove(o);
+            }
+            (Action::SliceObject, Some(o)) => {
+                let at_start = matches!(state_placed(&mut walk, it.t, o), Some(true));
+                if let (true, false, Some(m)) = (at_start, picked.contains(o), movable.get(o)) {
+                    sliced.insert(o.clone(), m.0.clone());
+                }
+            }
+            _ => {}
+        }
+    }
+    out
+}
+
+fn state_placed(walk: &mut EpisodeScene, t: usize, id: &str) -> Option<bool> {
+    walk.at(t)
+        .placed(id)
+        .map(|p| matches!(p, Placed::Initial))
+}
+
+/// Corners of a box (centre, half extents, yaw) in camera coordinates.
+fn camera_corners(cam: &Camera, c: [f64; 3], h: [f64; 3], yaw: f64) -> [[f64; 3]; 8] {
+    let mut out = [[0.0; 3]; 8];
+    for (i, p) in out.iter_mut().enumerate() {
+        let l = [
+            if i & 1 != 0 { h[0] } else { -h[0] },
+            if i & 2 != 0 { h[1] } else { -h[1] },
+            if i & 4 != 0 { h[2] } else { -h[2] },
+        ];
+        let w = to_world(l, yaw);
+        *p = cam.to_camera([c[0] + w[0], c[1] + w[1], c[2] + w[2]]);
+    }
+    out
+}
+
+/// Near plane of the projection, metres.
+const NEAR: f64 = 0.05;
+
+/// The image rectangle `[left, top, right, bottom]` (continuous pixels,
+/// clamped to the image) a box covers, `None` when it is behind the camera
+/// or outside the image.
+pub fn project_box(cam: &Camera, c: [f64; 3], h: [f64; 3], yaw: f64) -> Option<[f64; 4]> {
+    let k = camera_corners(cam, c, h, yaw);
+    let mut r = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
+    let mut add = |p: [f64; 3]| {
+        let (u, v) = cam.project_camera(p);
+        r[0] = r[0].min(u);
+        r[1] = r[1].min(v);
+        r[2] = r[2].max(u);
+        r[3] = r[3].max(v);
+    };
+    for p in &k {
+        if p[2] >= NEAR {
+            add(*p);
+        }
+    }
+    // Edges crossing the near plane.
+    for a in 0..8usize {
+        for bit in [1usize, 2, 4] {
+            let b = a | bit;
+            if b == a {
+                continue;
+            }
+            let (p, q) = (k[a], k[b]);
+            if (p[2] >= NEAR) != (q[2] >= NEAR) {
+                let s = (NEAR - p[2]) / (q[2] - p[2]);
+                add([p[0] + s * (q[0] - p[0]), p[1] + s * (q[1] - p[1]), NEAR]);
+            }
+        }
+    }
+    if !r[0].is_finite() {
+        return None;
+    }
+    let n = IMAGE_SIZE;
+    let r = [r[0].max(0.0), r[1].max(0.0), r[2].min(n), r[3].min(n)];
+    (r[2] > r[0] && r[3] > r[1]).then_some(r)
+}
+
+/// The continuous rectangle of an inclusive box.
+fn rect_of(b: [i32; 4]) -> [f64; 4] {
+    [b[0] as f64, b[1] as f64, (b[2] + 1) as f64, (b[3] + 1) as f64]
+}
+
+/// IoU of two continuous rectangles.
+fn rect_iou(a: [f64; 4], b: [f64; 4]) -> f64 {
+    let w = (a[2].min(b[2]) - a[0].max(b[0])).max(0.0);
+    let h = (a[3].min(b[3]) - a[1].max(b[1])).max(0.0);
+    let i = w * h;
+    let u = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - i;
+    if u > 0.0 {
+        i / u
+    } else {
+        0.0
+    }
+}
+
+/// Pixel scale of the robust loss.
+const PIXEL_SCALE: f64 = 6.0;
+/// Weight of the views against the prior.
+const VIEW_WEIGHT: f64 = 4.0;
+/// Prior spread of a centre offset, metres.
+const PRIOR_OFFSET: f64 = 0.15;
+/// Prior spread of a half extent, natural log.
+const PRIOR_LOG_HALF: f64 = 0.5;
+
+/// A box fit problem: views with weights, the prior box (offset, half),
+/// and cells (x, z) the box must leave free when it stands on the floor.
+pub struct Problem<'a> {
+    /// Distinct views and how often each was stored.
+    pub views: &'a [(View, u32)],
+    /// Prior offset and half extents (the entity's frame).
+    pub prior: ([f64; 3], [f64; 3]),
+    /// Reachable cells near the object and the floor height (statics).
+    pub free: Option<(&'a [(f64, f64)], f64)>,
+}
+
+/// Parameters: offset (3) and ln half extents (3).
+type Params = [f64; 6];
+
+fn unpack(p: &Params) -> ([f64; 3], [f64; 3]) {
+    ([p[0], p[1], p[2]], [p[3].exp(), p[4].exp(), p[5].exp()])
+}
+
+impl Problem<'_> {
+    fn loss(&self, p: &Params) -> f64 {
+        let (off, half) = unpack(p);
+        let mut loss = 0.0;
+        for (v, n) in self.views {
+            let o = to_world(off, v.yaw);
+            let c = [v.anchor[0] + o[0], v.anchor[1] + o[1], v.anchor[2] + o[2]];
+            let w = VIEW_WEIGHT * (1.0 + (*n as f64).ln());
+            // The camera inside the box sees nothing sensible.
+            let cc = v.cam.pos;
+            let l = to_local([cc[0] - c[0], cc[1] - c[1], cc[2] - c[2]], v.yaw);
+            if (0..3).all(|k| l[k].abs() < half[k] + 0.05) {
+                loss += w * 50.0;
+                continue;
+            }
+            match project_box(&v.cam, c, half, v.yaw) {
+                None => loss += w * 4.0 * (1.0 + (IMAGE_SIZE / PIXEL_SCALE).powi(2)).ln(),
+                Some(r) => {
+                    let b = rect_of(v.bbox);
+                    for k in 0..4 {
+                        let e = (r[k] - b[k]) / PIXEL_SCALE;
+                        loss += w * (1.0 + e * e).ln();
+                    }
+                }
+            }
+        }
+        if let (Some((cells, floor_y)), Some((v, _))) = (self.free, self.views.first()) {
+            let o = to_world(off, v.yaw);
+            let c = [v.anchor[0] + o[0], v.anchor[1] + o[1], v.anchor[2] + o[2]];
+            if c[1] - half[1] < floor_y + 1.5 {
+                for &(x, z) in cells {
+                    let dx = (x - c[0]).abs() - half[0];
+                    let dz = (z - c[2]).abs() - half[2];
+                    let inside = dx.max(dz);
+                    if inside < 0.15 {
+                        loss += 20.0 * (0.15 - inside) / 0.15;
+                    }
+                }
+            }
+        }
+        for k in 0..3 {
+            loss += ((off[k] - self.prior.0[k]) / PRIOR_OFFSET).powi(2);
+            loss += ((p[3 + k] - self.prior.1[k].max(0.005).ln()) / PRIOR_LOG_HALF).powi(2);
+        }
+        loss
+    }
+
+    /// The fitted (offset, half extents): a pattern search from the prior
+    /// with halving steps; deterministic.
+    pub fn solve(&self) -> ([f64; 3], [f64; 3]) {
+        let h0 = self.prior.1;
+        let mut p: Params = [
+            self.prior.0[0],
+            self.prior.0[1],
+            self.prior.0[2],
+            h0[0].max(0.005).ln(),
+            h0[1].max(0.005).ln(),
+            h0[2].max(0.005).ln(),
+        ];
+        let mut best = self.loss(&p);
+        let (mut so, mut sh) = (0.16, 0.32);
+        for _ in 0..7 {
+            for _ in 0..40 {
+                let mut moved = false;
+                for k in 0..6 {
+                    let step = if k < 3 { so } else { sh };
+                    for sign in [1.0, -1.0] {
+                        let mut q = p;
+                        q[k] += sign * step;
+                        if k >= 3 {
+                            q[k] = q[k].clamp((0.005f64).ln(), (10.0f64).ln());
+                        }
+                        let l = self.loss(&q);
+                        if l < best - 1e-12 {
+                            best = l;
+                            p = q;
+                            moved = true;
+                            break;
+                        }
+                    }
+                }
+                if !moved {
+                    break;
+                }
+            }
+            so /= 2.0;
+            sh /= 2.0;
+        }
+        unpack(&p)
+    }
+}
+
+/// Depth search: the centre on the ray through the box centre of `bbox`
+/// where a box of half extents `half` and `yaw` best covers `bbox`.
+fn back_project(cam: &Camera, bbox: [i32; 4], half: [f64; 3], yaw: f64) -> Option<[f64; 3]> {
+    let b = rect_of(bbox);
+    let (u, v) = ((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0);
+    let mut best: Option<(f64, [f64; 3])> = None;
+    for k in 0..160 {
+        let d = 0.2 * (25.0f64).powf(k as f64 / 159.0);
+        let c = cam.unproject(u, v, d);
+        if let Some(r) = project_box(cam, c, half, yaw) {
+            let s = rect_iou(r, b);
+            if best.is_none_or(|x| s > x.0) {
+                best = Some((s, c));
+            }
+        }
+    }
+    best.filter(|b| b.0 > 0.0).map(|b| b.1)
+}
+
+/// Distinct views and their counts, in first-seen order.
+fn distinct(views: impl Iterator<Item = View>) -> Vec<(View, u32)> {
+    let mut out: Vec<(View, u32)> = Vec::new();
+    for v in views {
+        match out.iter_mut().find(|(w, _)| {
+            w.bbox == v.bbox && w.cam == v.cam && w.anchor == v.anchor && w.yaw == v.yaw
+        }) {
+            Some(e) => e.1 += 1,
+            None => out.push((v, 1)),
+        }
+    }
+    out
+}
+
+fn rounded(b: ([f64; 3], [f64; 3]), views: usize) -> BoxFit {
+    BoxFit {
+        offset: b.0.map(mm),
+        half: b.1.map(|h| mm(h).max(0.005)),
+        views: views as u32,
+    }
+}
+
+/// Spawn points this near (metres) are one.
+const SPAWN_MERGE: f64 = 0.08;
+
+/// The observations of one floor plan, with the episode each came from.
+pub type PlanObservations = Vec<(usize, Observation)>;
+
+/// Fits the atlas from every floor plan's observations (`cells`: each
+/// floor plan's reachable cells and floor height). `keep(e)` says which
+/// episodes' observations count (all for the committed atlas, the other
+/// folds for a k-fold figure).
+pub fn fit_atlas(
+    by_plan: &BTreeMap<String, PlanObservations>,
+    cells: &BTreeMap<String, (Vec<(f64, f64)>, f64)>,
+    keep: &(dyn Fn(usize) -> bool + Sync),
+    source: String,
+) -> Atlas {
+    let plans: Vec<(String, PlanAtlas)> = by_plan
+        .par_iter()
+        .map(|(fp, obs)| {
+            let obs: Vec<&Observation> = obs.iter().filter(|(e, _)| keep(*e)).map(|o| &o.1).collect();
+            (fp.clone(), fit_plan(&obs, cells.get(fp)))
+        })
+        .collect();
+    Atlas {
+        version: crate::scene::atlas::ATLAS_VERSION,
+        source,
+        plans: plans
+            .into_iter()
+            .filter(|(_, p)| *p != PlanAtlas::default())
+            .map(|(k, v)| (k, std::sync::Arc::new(v)))
+            .collect(),
+    }
+}
+
+fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> PlanAtlas {
+    let mut statics: BTreeMap<(String, bool), (Vec<View>, ([f64; 3], [f64; 3]))> = BTreeMap::new();
+    let mut assets: BTreeMap<String, (Vec<View>, ([f64; 3], [f64; 3]))> = BTreeMap::new();
+    for o in obs {
+        match o {
+            Observation::Static {
+                id,
+                open,
+                view,
+                prior,
+            } => statics
+                .entry((id.clone(), *open))
+                .or_insert((Vec::new(), *prior))
+                .0
+                .push(*view),
+            Observation::Asset { asset, view, prior } => assets
+                .entry(asset.clone())
+                .or_insert((Vec::new(), *prior))
+                .0
+                .push(*view),
+            _ => {}
+        }
+    }
+    let mut plan = PlanAtlas::default();
+    let near = |c: [f64; 3]| -> Vec<(f64, f64)> {
+        cells.map_or(Vec::new(), |(cs, _)| {
+            cs.iter()
+                .copied()
+                .filter(|(x, z)| (x - c[0]).abs() < 4.0 && (z - c[2]).abs() < 4.0)
+                .collect()
+        })
+    };
+    let mut closed: BTreeMap<String, BoxFit> = BTreeMap::new();
+    let mut opened: BTreeMap<String, BoxFit> = BTreeMap::new();
+    for ((id, open), (views, prior)) in &statics {
+        let views = distinct(views.iter().copied());
+        let a = views[0].0.anchor;
+        let free = near([a[0] + prior.0[0], a[1], a[2] + prior.0[2]]);
+        let problem = Problem {
+            views: &views,
+            prior: *prior,
+            free: cells.map(|(_, fy)| (&free[..], *fy)),
+        };
+        let fit = rounded(problem.solve(), views.len());
+        if *open {
+            opened.insert(id.clone(), fit);
+        } else {
+            closed.insert(id.clone(), fit);
+        }
+    }
+    // A receptacle seen only open keeps its class box closed.
+    for (id, fit) in closed {
+        let open = opened.remove(&id);
+        plan.statics.insert(id, StaticFit { closed: fit, open });
+    }
+    for (id, fit) in opened {
+        let prior = &statics[&(id.clone(), true)].1;
+        plan.statics.insert(
+            id,
+            StaticFit {
+                closed: rounded(*prior, 0),
+                open: Some(fit),
+            },
+        );
+    }
+    for (asset, (views, prior)) in &assets {
+        let views = distinct(views.iter().copied());
+        let problem = Problem {
+            views: &views,
+            prior: *prior,
+            free: None,
+        };
+        plan.assets
+            .insert(asset.clone(), rounded(problem.solve(), views.len()));
+    }
+    // Spawn points and slice layouts, with the assets' fitted extents.
+    let mut spawns: BTreeMap<String, Vec<([f64; 3], u32)>> = BTreeMap::new();
+    let mut slices: BTreeMap<(String, u32), Vec<[f64; 3]>> = BTreeMap::new();
+    for o in obs {
+        match o {
+            Observation::Put {
+                receptacle,
+                asset,
+                half,
+                yaw,
+                cam,
+                bbox,
+            } => {
+                let half = asset
+                    .as_ref()
+                    .and_then(|a| plan.assets.get(a))
+                    .map_or(*half, |b| b.half);
+                let Some(p) = back_project(cam, *bbox, half, *yaw) else {
+                    continue;
+                };
+                let list = spawns.entry(receptacle.clone()).or_default();
+                let d = |q: &[f64; 3]| {
+                    ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)).sqrt()
+                };
+                match list.iter_mut().find(|(q, _)| d(q) < SPAWN_MERGE) {
+                    Some((q, n)) => {
+                        let k = *n as f64;
+                        for i in 0..3 {
+                            q[i] = (q[i] * k + p[i]) / (k + 1.0);
+                        }
+                        *n += 1;
+                    }
+                    None => list.push((p, 1)),
+                }
+            }
+            Observation::Slice {
+                asset,
+                index,
+                whole,
+                whole_prior,
+                half,
+                cam,
+                bbox,
+            } => {
+                let offset = plan.assets.get(asset).map_or(*whole_prior, |b| b.offset);
+                let o = to_world(offset, whole.1);
+                let c = [whole.0[0] + o[0], whole.0[1] + o[1], whole.0[2] + o[2]];
+                if let Some(p) = back_project(cam, *bbox, *half, whole.1) {
+                    let d = to_local([p[0] - c[0], p[1] - c[1], p[2] - c[2]], whole.1);
+                    slices.entry((asset.clone(), *index)).or_default().push(d);
+                }
+            }
+            _ => {}
+        }
+    }
+    for (r, list) in spawns {
+        let mut pts: Vec<[f64; 3]> = list.into_iter().map(|(p, _)| p.map(mm)).collect();
+        pts.sort_by(|a, b| {
+            a[0].total_cmp(&b[0])
+                .then(a[1].total_cmp(&b[1]))
+                .then(a[2].total_cmp(&b[2]))
+        });
+        pts.dedup();
+        plan.spawns.insert(r, pts);
+    }
+    for ((asset, index), mut ds) in slices {
+        let mut m = [0.0; 3];
+        for (k, m) in m.iter_mut().enumerate() {
+            let mut v: Vec<f64> = ds.iter_mut().map(|d| d[k]).collect();
+            *m = mm(median(&mut v));
+        }
+        plan.slices.entry(asset).or_default().insert(index, m);
+    }
+    plan
+}
+
+/// Reachable cells (metres) and floor height of a floor plan from one of
+/// its episodes.
+pub fn plan_cells(layout: &crate::alfred::layout::Layout, floor_y: f64) -> (Vec<(f64, f64)>, f64) {
+    let mut cells: Vec<(i32, i32)> = layout.cells.iter().copied().collect();
+    cells.sort_unstable();
+    (
+        cells
+            .into_iter()
+            .map(|(x, z)| (x as f64 * GRID, z as f64 * GRID))
+            .collect(),
+        floor_y,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn view_of(cam: Camera, c: [f64; 3], h: [f64; 3], anchor: [f64; 3]) -> View {
+        let r = project_box(&cam, c, h, 0.0).unwrap();
+        View {
+            cam,
+            bbox: [
+                r[0].floor() as i32,
+                r[1].floor() as i32,
+                (r[2].ceil() as i32 - 1).max(0),
+                (r[3].ceil() as i32 - 1).max(0),
+            ],
+            anchor,
+            yaw: 0.0,
+        }
+    }
+
+    #[test]
+    fn the_multi_view_fit_recovers_a_known_box() {
+        // A 0.6 x 0.4 x 0.3 box whose centre is 0.2 m above and 0.1 m east
+        // of its id position, seen from three sides; the prior is wrong by
+        // a third in every size and 10 cm in every offset.
+        let anchor = [1.0, 0.5, 2.0];
+        let (off, half) = ([0.1, 0.2, 0.0], [0.3, 0.2, 0.15]);
+        let c = [anchor[0] + off[0], anchor[1] + off[1], anchor[2] + off[2]];
+        let cams = [
+            Camera::new(1.0, 0.9, 0.5, 0.0, 30.0),
+            Camera::new(-0.5, 0.9, 2.0, 90.0, 15.0),
+            Camera::new(2.75, 0.9, 2.25, 270.0, 30.0),
+        ];
+        let views: Vec<(View, u32)> = cams.iter().map(|&cam| (view_of(cam, c, half, anchor), 1)).collect();
+        let p = Problem {
+            views: &views,
+            prior: ([0.0, 0.1, 0.1], [0.4, 0.27, 0.1]),
+            free: None,
+        };
+        let (o, h) = p.solve();
+        for k in 0..3 {
+            assert!((o[k] - off[k]).abs() < 0.03, "offset {o:?}");
+            assert!((h[k] - half[k]).abs() < 0.03, "half {h:?}");
+        }
+    }
+
+    #[test]
+    fn an_occluded_edge_does_not_drag_the_fit() {
+        // The same box, but in one of four views an occluder hides its
+        // left half: the robust loss keeps the fit on the other views.
+        let anchor = [1.0, 0.5, 2.0];
+        let (off, half) = ([0.0, 0.2, 0.0], [0.3, 0.2, 0.15]);
+        let c = [anchor[0] + off[0], anchor[1] + off[1], anchor[2] + off[2]];
+        let cams = [
+            Camera::new(1.0, 0.9, 0.5, 0.0, 30.0),
+            Camera::new(0.75, 0.9, 0.75, 0.0, 30.0),
+            Camera::new(-0.5, 0.9, 2.0, 90.0, 15.0),
+            Camera::new(2.75, 0.9, 2.25, 270.0, 30.0),
+        ];
+        let mut views: Vec<(View, u32)> = cams.iter().map(|&cam| (view_of(cam, c, half, anchor), 1)).collect();
+        let b = &mut views[0].0.bbox;
+        b[0] = (b[0] + b[2]) / 2;
+        let p = Problem {
+            views: &views,
+            prior: ([0.0, 0.1, 0.1], [0.4, 0.27, 0.1]),
+            free: None,
+        };
+        let (o, h) = p.solve();
+        for k in 0..3 {
+            assert!((o[k] - off[k]).abs() < 0.04, "offset {o:?}");
+            assert!((h[k] - half[k]).abs() < 0.04, "half {h:?}");
+        }
+    }
+
+    #[test]
+    fn one_view_leaves_depth_to_the_prior_and_matches_the_view() {
+        let anchor = [0.0, 0.9, 2.0];
+        let half = [0.3, 0.2, 0.3];
+        let cam = Camera::new(0.0, 0.9, 0.0, 0.0, 30.0);
+        let views = vec![(view_of(cam, anchor, half, anchor), 1)];
+        let p = Problem {
+            views: &views,
+            prior: ([0.0, 0.0, 0.0], [0.2, 0.3, 0.3]),
+            free: None,
+        };
+        let (o, h) = p.solve();
+        let r = project_box(&cam, [o[0], 0.9 + o[1], 2.0 + o[2]], h, 0.0).unwrap();
+        let b = rect_of(views[0].0.bbox);
+        assert!(rect_iou(r, b) > 0.9, "{r:?} vs {b:?}");
+    }
+
+    #[test]
+    fn back_projection_finds_the_depth_of_a_known_size() {
+        let cam = Camera::new(0.0, 0.9, 0.0, 0.0, 30.0);
+        let c = [0.2, 0.9, 1.3];
+        let half = [0.05, 0.05, 0.05];
+        let v = view_of(cam, c, half, c);
+        let p = back_project(&cam, v.bbox, half, 0.0).unwrap();
+        let d = ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt();
+        assert!(d < 0.05, "{p:?} vs {c:?}");
+    }
+}

@@ -1,0 +1,354 @@
+//! The scene atlas (contract §4): per-floor-plan 3D geometry learned from
+//! the train split by `alfred-prep calibrate`, used by the proxy scene
+//! wherever it covers an object; the class-level size table is the
+//! fallback.
+//!
+//! - `statics`: a box per static object id (counters, sinks and basins,
+//!   fridges, cabinets): its centre's offset from the id position and its
+//!   half extents, closed and (for openable receptacles) open;
+//! - `assets`: per movable asset (`object_poses[].objectName`), half
+//!   extents in its own frame and its centre's offset from its pivot;
+//! - `spawns`: per receptacle id, the 3D points THOR put objects on
+//!   (PutObject is replayed on them: nearest to the agent first, skipping
+//!   those the episode's own state occupies);
+//! - `slices`: per asset, each slice's centre offset from the whole
+//!   object's centre, in the object's frame.
+//!
+//! The atlas holds 3D geometry only: every view is drawn from boxes.
+
+use std::collections::BTreeMap;
+use std::io::Read;
+use std::path::Path;
+use std::sync::{Arc, OnceLock};
+
+use serde::{Deserialize, Serialize};
+
+/// The committed atlas (zstd-compressed JSON).
+pub const DEFAULT_ATLAS: &[u8] = include_bytes!("atlas.json.zst");
+
+/// Format version of the atlas file.
+pub const ATLAS_VERSION: u32 = 1;
+
+/// An axis-aligned box: centre offset from a reference point and half
+/// extents, metres.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct BoxFit {
+    /// Centre minus the reference point (the id position, or the pivot in
+    /// the object's own frame for assets and slices).
+    pub offset: [f64; 3],
+    /// Half extents (x, y, z; the object's own frame for assets).
+    pub half: [f64; 3],
+    /// Distinct camera poses the fit saw.
+    pub views: u32,
+}
+
+/// A static object's boxes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StaticFit {
+    /// As it stands (closed).
+    pub closed: BoxFit,
+    /// While open (door or drawer out), if train saw it open.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub open: Option<BoxFit>,
+}
+
+/// What the atlas knows of one floor plan.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct PlanAtlas {
+    /// Per static object id.
+    #[serde(default)]
+    pub statics: BTreeMap<String, StaticFit>,
+    /// Per movable asset (`objectName`).
+    #[serde(default)]
+    pub assets: BTreeMap<String, BoxFit>,
+    /// Per receptacle id: spawn points (world metres, the put object's
+    /// centre), sorted.
+    #[serde(default)]
+    pub spawns: BTreeMap<String, Vec<[f64; 3]>>,
+    /// Per asset, per slice index: the slice centre's offset from the
+    /// whole object's centre in its own frame.
+    #[serde(default)]
+    pub slices: BTreeMap<String, BTreeMap<u32, [f64; 3]>>,
+}
+
+/// The scene atlas of every seen floor plan.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Atlas {
+    /// File format version.
+    pub version: u32,
+    /// How it was made.
+    pub source: String,
+    /// Per floor plan (`FloorPlan12`).
+    pub plans: BTreeMap<String, Arc<PlanAtlas>>,
+}
+
+/// Why an atlas file cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum AtlasError {
+    /// The file cannot be read.
+    #[error("{}: cannot read the atlas: {source}", path.display())]
+    Read {
+        /// The file.
+        path: std::path::PathBuf,
+        /// Why.
+        source: crate::alfred::source::ReadError,
+    },
+    /// Not a zstd-compressed atlas.
+    #[error("{}: not a scene atlas: {problem}", path.display())]
+    Format {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What is wrong.
+        problem: String,
+    },
+}
+
+/// Which atlas a stage draws with.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub enum AtlasChoice {
+    /// The committed one.
+    #[default]
+    Embedded,
+    /// None: class-level geometry only.
+    Off,
+    /// A file written by `calibrate --atlas-out`.
+    File(std::path::PathBuf),
+}
+
+impl AtlasChoice {
+    /// Parses `--atlas`: `none`, `embedded`, or a path.
+    pub fn parse(s: &str) -> AtlasChoice {
+        match s {
+            "none" => AtlasChoice::Off,
+            "embedded" | "" => AtlasChoice::Embedded,
+            p => AtlasChoice::File(p.into()),
+        }
+    }
+
+    /// How the choice is written in configs and records.
+    pub fn name(&self) -> String {
+        match self {
+            AtlasChoice::Embedded => "embedded".into(),
+            AtlasChoice::Off => "none".into(),
+            AtlasChoice::File(p) => p.display().to_string(),
+        }
+    }
+
+    /// The file it reads, if any (an input of the stage).
+    pub fn file(&self) -> Option<&Path> {
+        match self {
+            AtlasChoice::File(p) => Some(p),
+            _ => None,
+        }
+    }
+
+    /// What the record says of the atlas drawn with: the committed atlas's
+    /// digest (a file is fingerprinted as an input already), `None` else.
+    pub fn digest(&self) -> Option<String> {
+        use sha2::Digest;
+        match self {
+            AtlasChoice::Embedded => {
+                let d = sha2::Sha256::digest(DEFAULT_ATLAS);
+                Some(d.iter().take(8).map(|b| format!("{b:02x}")).collect())
+            }
+            _ => None,
+        }
+    }
+
+    /// Loads it (`None` for `none`), reading a file up to `cap` bytes.
+    pub fn load(&self, cap: u64) -> Result<Option<Arc<Atlas>>, AtlasError> {
+        match self {
+            AtlasChoice::Off => Ok(None),
+            AtlasChoice::Embedded => Ok(Some(embedded())),
+            AtlasChoice::File(path) => {
+                let bytes = crate::alfred::source::with_file_bytes(path, cap, |b| b.to_vec())
+                    .map_err(|source| AtlasError::Read {
+                        path: path.clone(),
+                        source,
+                    })?;
+                Atlas::from_zstd(&bytes)
+                    .map(|a| Some(Arc::new(a)))
+                    .map_err(|problem| AtlasError::Format {
+                        path: path.clone(),
+                        problem,
+                    })
+            }
+        }
+    }
+}
+
+impl Serialize for AtlasChoice {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&self.name())
+    }
+}
+
+/// The committed atlas, decoded once.
+pub fn embedded() -> Arc<Atlas> {
+    static A: OnceLock<Arc<Atlas>> = OnceLock::new();
+    A.get_or_init(|| {
+        Arc::new(Atlas::from_zstd(DEFAULT_ATLAS).expect("src/scene/atlas.json.zst is an atlas"))
+    })
+    .clone()
+}
+
+/// Largest decompressed atlas accepted, bytes.
+const MAX_ATLAS_BYTES: u64 = 256 << 20;
+
+impl Atlas {
+    /// Decodes zstd-compressed atlas JSON and checks it.
+    pub fn from_zstd(bytes: &[u8]) -> Result<Atlas, String> {
+        let mut text = Vec::new();
+        zstd::stream::read::Decoder::new(bytes)
+            .map_err(|e| e.to_string())?
+            .take(MAX_ATLAS_BYTES + 1)
+            .read_to_end(&mut text)
+            .map_err(|e| format!("not zstd: {e}"))?;
+        if text.len() as u64 > MAX_ATLAS_BYTES {
+            return Err(format!("decompresses to over {MAX_ATLAS_BYTES} bytes"));
+        }
+        let a: Atlas = serde_json::from_slice(&text).map_err(|e| e.to_string())?;
+        if a.version != ATLAS_VERSION {
+            return Err(format!(
+                "version {} (this build reads {ATLAS_VERSION})",
+                a.version
+            ));
+        }
+        a.check()?;
+        Ok(a)
+    }
+
+    /// The compressed file's bytes (level 19; the same atlas gives the same
+    /// bytes).
+    pub fn to_zstd(&self) -> Vec<u8> {
+        let text = serde_json::to_vec(self).expect("atlas serialises");
+        zstd::stream::encode_all(&text[..], 19).expect("zstd in memory")
+    }
+
+    /// Every number finite and within range: offsets within ±20 m, half
+    /// extents in (0, 20] m, spawn points within ±1000 m.
+    pub fn check(&self) -> Result<(), String> {
+        let offset = |what: &str, v: &[f64; 3]| match v.iter().find(|x| !(x.is_finite() && x.abs() <= 20.0)) {
+            Some(x) => Err(format!("{what}: offset {x:?} is not within ±20 m")),
+            None => Ok(()),
+        };
+        let half = |what: &str, v: &[f64; 3]| match v
+            .iter()
+            .find(|x| !(x.is_finite() && **x > 0.0 && **x <= 20.0))
+        {
+            Some(x) => Err(format!("{what}: half extent {x:?} is not in (0, 20] m")),
+            None => Ok(()),
+        };
+        let fit = |what: String, b: &BoxFit| {
+            offset(&what, &b.offset)?;
+            half(&what, &b.half)
+        };
+        for (fp, p) in &self.plans {
+            for (id, s) in &p.statics {
+                fit(format!("plans.{fp}.statics.{id}.closed"), &s.closed)?;
+                if let Some(o) = &s.open {
+                    fit(format!("plans.{fp}.statics.{id}.open"), o)?;
+                }
+            }
+            for (a, b) in &p.assets {
+                fit(format!("plans.{fp}.assets.{a}"), b)?;
+            }
+            for (r, pts) in &p.spawns {
+                if let Some(x) = pts
+                    .iter()
+                    .flatten()
+                    .find(|x| !(x.is_finite() && x.abs() <= 1000.0))
+                {
+                    return Err(format!(
+                        "plans.{fp}.spawns.{r}: {x:?} is not within ±1000 m"
+                    ));
+                }
+            }
+            for (a, s) in &p.slices {
+                for (i, o) in s {
+                    offset(&format!("plans.{fp}.slices.{a}.{i}"), o)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The floor plan's entry.
+    pub fn plan(&self, floor_plan: &str) -> Option<&Arc<PlanAtlas>> {
+        self.plans.get(floor_plan)
+    }
+}
+
+/// Rotates a vector of an object's own frame by its yaw (degrees, about +y)
+/// into the world, as the proxy draws boxes.
+pub fn to_world(v: [f64; 3], yaw_deg: f64) -> [f64; 3] {
+    let (s, c) = yaw_deg.to_radians().sin_cos();
+    [v[0] * c + v[2] * s, v[1], -v[0] * s + v[2] * c]
+}
+
+/// The inverse of [`to_world`].
+pub fn to_local(v: [f64; 3], yaw_deg: f64) -> [f64; 3] {
+    let (s, c) = yaw_deg.to_radians().sin_cos();
+    [v[0] * c - v[2] * s, v[1], v[0] * s + v[2] * c]
+}
+
+/// Rounds to a millimetre (the file's resolution; keeps it compact).
+pub fn mm(x: f64) -> f64 {
+    let r = (x * 1000.0).round() / 1000.0;
+    if r == 0.0 {
+        0.0
+    } else {
+        r
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_committed_atlas_loads_and_passes_its_checks() {
+        let a = embedded();
+        assert_eq!(a.version, ATLAS_VERSION);
+        a.check().unwrap();
+    }
+
+    #[test]
+    fn frames_round_trip() {
+        for yaw in [0.0, 90.0, 180.0, 270.0, 33.0] {
+            let v = [0.3, -0.2, 1.1];
+            let w = to_local(to_world(v, yaw), yaw);
+            for k in 0..3 {
+                assert!((w[k] - v[k]).abs() < 1e-12);
+            }
+        }
+        // Yaw 90: the object's +x points to world -z, as the proxy draws it.
+        let w = to_world([1.0, 0.0, 0.0], 90.0);
+        assert!((w[2] + 1.0).abs() < 1e-12 && w[0].abs() < 1e-12);
+    }
+
+    #[test]
+    fn bad_atlases_are_refused() {
+        let mut a = Atlas {
+            version: ATLAS_VERSION,
+            source: "t".into(),
+            plans: BTreeMap::new(),
+        };
+        let mut p = PlanAtlas::default();
+        p.assets.insert(
+            "Apple_1".into(),
+            BoxFit {
+                offset: [0.0; 3],
+                half: [0.0, 0.1, 0.1],
+                views: 1,
+            },
+        );
+        a.plans.insert("FloorPlan1".into(), Arc::new(p));
+        let err = Atlas::from_zstd(&a.to_zstd()).unwrap_err();
+        assert!(err.contains("plans.FloorPlan1.assets.Apple_1: half extent 0.0"), "{err}");
+        assert!(Atlas::from_zstd(b"not zstd").is_err());
+        a.plans.clear();
+        a.version = 99;
+        assert!(Atlas::from_zstd(&a.to_zstd()).unwrap_err().contains("version 99"));
+    }
+}
