@@ -24,7 +24,7 @@ use crate::alfred::object_id::{object_id, parse_object_id};
 use crate::alfred::traj::Episode;
 use crate::geometry::{view_camera, Action, Camera, GRID, IMAGE_SIZE};
 use crate::replay::replay;
-use crate::scene::atlas::{mm, to_local, to_world, Atlas, BoxFit, PlanAtlas, StaticFit};
+use crate::scene::atlas::{mm, put_key, to_local, to_world, Atlas, BoxFit, PlanAtlas, StaticFit};
 use crate::scene::sizes::{median, SizeTable};
 use crate::scene::state::{is_slice_id, EpisodeScene, Placed};
 use crate::scene::{Kind, Scene};
@@ -73,6 +73,8 @@ pub enum Observation {
     Put {
         /// The receptacle id.
         receptacle: String,
+        /// The put's key ([`put_key`]).
+        key: String,
         /// The object's asset, if movable.
         asset: Option<String>,
         /// Its class-level half extents.
@@ -154,7 +156,7 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
     let mut walk = EpisodeScene::new(ep, initial, &poses, rules);
     let mut open: HashSet<String> = HashSet::new();
     // Objects lying where a put into a static receptacle left them.
-    let mut put_in: HashMap<String, String> = HashMap::new();
+    let mut put_in: HashMap<String, (String, String)> = HashMap::new();
     // Whole objects sliced where the episode started them: id -> asset.
     let mut sliced: HashMap<String, String> = HashMap::new();
     let mut picked: HashSet<String> = HashSet::new();
@@ -188,10 +190,11 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
                             prior: (to_local(d, *yaw), *h),
                         });
                     }
-                } else if let (Some(r), Action::PickupObject) = (put_in.get(t), action) {
+                } else if let (Some((r, key)), Action::PickupObject) = (put_in.get(t), action) {
                     if let Some((_, h)) = boxes.get(t) {
                         out.push(Observation::Put {
                             receptacle: r.clone(),
+                            key: key.clone(),
                             asset: Some(asset.clone()),
                             half: *h,
                             yaw: *yaw,
@@ -252,7 +255,8 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
                     // Spawn points are kept for static receptacles only (a
                     // movable one lies elsewhere in each episode).
                     if !movable.contains_key(r) {
-                        put_in.insert(o, r.clone());
+                        let key = put_key(r, &poses[it.t], &crate::scene::class_of(&o));
+                        put_in.insert(o, (r.clone(), key));
                     }
                 }
             }
@@ -361,7 +365,7 @@ const PIXEL_SCALE: f64 = 6.0;
 /// Weight of the views against the prior.
 const VIEW_WEIGHT: f64 = 4.0;
 /// Prior spread of a centre offset, metres.
-const PRIOR_OFFSET: f64 = 0.15;
+const PRIOR_OFFSET: f64 = 0.25;
 /// Prior spread of a half extent, natural log.
 const PRIOR_LOG_HALF: f64 = 0.5;
 
@@ -374,6 +378,9 @@ pub struct Problem<'a> {
     pub prior: ([f64; 3], [f64; 3]),
     /// Reachable cells near the object and the floor height (statics).
     pub free: Option<(&'a [(f64, f64)], f64)>,
+    /// The prior's height is a placeholder (surfaces and basins are drawn
+    /// as slabs at class level): the views settle it.
+    pub loose_height: bool,
 }
 
 /// Parameters: offset (3) and ln half extents (3).
@@ -412,6 +419,11 @@ impl Problem<'_> {
         if let (Some((cells, floor_y)), Some((v, _))) = (self.free, self.views.first()) {
             let o = to_world(off, v.yaw);
             let c = [v.anchor[0] + o[0], v.anchor[1] + o[1], v.anchor[2] + o[2]];
+            // Nothing reaches below the floor.
+            let below = floor_y - 0.02 - (c[1] - half[1]);
+            if below > 0.0 {
+                loss += 100.0 * below / 0.1;
+            }
             if c[1] - half[1] < floor_y + 1.5 {
                 for &(x, z) in cells {
                     let dx = (x - c[0]).abs() - half[0];
@@ -424,24 +436,82 @@ impl Problem<'_> {
             }
         }
         for k in 0..3 {
-            loss += ((off[k] - self.prior.0[k]) / PRIOR_OFFSET).powi(2);
-            loss += ((p[3 + k] - self.prior.1[k].max(0.005).ln()) / PRIOR_LOG_HALF).powi(2);
+            let (so, sh) = if k == 1 && self.loose_height {
+                (3.0 * PRIOR_OFFSET, 3.0 * PRIOR_LOG_HALF)
+            } else {
+                (PRIOR_OFFSET, PRIOR_LOG_HALF)
+            };
+            loss += ((off[k] - self.prior.0[k]) / so).powi(2);
+            loss += ((p[3 + k] - self.prior.1[k].max(0.005).ln()) / sh).powi(2);
         }
         loss
     }
 
-    /// The fitted (offset, half extents): a pattern search from the prior
-    /// with halving steps; deterministic.
-    pub fn solve(&self) -> ([f64; 3], [f64; 3]) {
+    /// Bounds of the parameters: half extents a quarter to four times the
+    /// prior's (at least 0.25 m), offsets within a metre of the prior's
+    /// plus its size.
+    fn bounds(&self) -> [(f64, f64); 6] {
+        let (o, h) = self.prior;
+        let mut b = [(0.0, 0.0); 6];
+        for k in 0..3 {
+            let r = 1.0 + 2.0 * h[k];
+            b[k] = (o[k] - r, o[k] + r);
+            let h = h[k].max(0.005);
+            let most = if k == 1 && self.loose_height { 1.0 } else { 0.25 };
+            b[3 + k] = ((h / 4.0).max(0.005).ln(), (h * 4.0).max(most).min(10.0).ln());
+        }
+        b
+    }
+
+    /// Starting points: the prior, and the prior moved across each of the
+    /// first views' rays so that it projects onto the stored box's centre.
+    fn starts(&self) -> Vec<Params> {
         let h0 = self.prior.1;
-        let mut p: Params = [
-            self.prior.0[0],
-            self.prior.0[1],
-            self.prior.0[2],
+        let lh = [
             h0[0].max(0.005).ln(),
             h0[1].max(0.005).ln(),
             h0[2].max(0.005).ln(),
         ];
+        let p0 = [self.prior.0[0], self.prior.0[1], self.prior.0[2], lh[0], lh[1], lh[2]];
+        let mut out = vec![p0];
+        for (v, _) in self.views.iter().take(3) {
+            let o = to_world(self.prior.0, v.yaw);
+            let c = [v.anchor[0] + o[0], v.anchor[1] + o[1], v.anchor[2] + o[2]];
+            let depth = v.cam.to_camera(c)[2];
+            if depth < 0.1 {
+                continue;
+            }
+            let b = rect_of(v.bbox);
+            let q = v.cam.unproject((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0, depth);
+            let d = to_local([q[0] - v.anchor[0], q[1] - v.anchor[1], q[2] - v.anchor[2]], v.yaw);
+            out.push([d[0], d[1], d[2], lh[0], lh[1], lh[2]]);
+        }
+        out
+    }
+
+    /// The fitted (offset, half extents): a pattern search with halving
+    /// steps from each start, within the bounds; the lowest loss wins
+    /// (deterministic).
+    pub fn solve(&self) -> ([f64; 3], [f64; 3]) {
+        let bounds = self.bounds();
+        let clamp = |mut p: Params| {
+            for k in 0..6 {
+                p[k] = p[k].clamp(bounds[k].0, bounds[k].1);
+            }
+            p
+        };
+        let mut best_of_all: Option<(f64, Params)> = None;
+        for start in self.starts() {
+            let (l, p) = self.search(clamp(start), &clamp);
+            if best_of_all.is_none_or(|b| l < b.0) {
+                best_of_all = Some((l, p));
+            }
+        }
+        unpack(&best_of_all.expect("one start at least").1)
+    }
+
+    fn search(&self, start: Params, clamp: &dyn Fn(Params) -> Params) -> (f64, Params) {
+        let mut p = start;
         let mut best = self.loss(&p);
         let (mut so, mut sh) = (0.16, 0.32);
         for _ in 0..7 {
@@ -452,9 +522,7 @@ impl Problem<'_> {
                     for sign in [1.0, -1.0] {
                         let mut q = p;
                         q[k] += sign * step;
-                        if k >= 3 {
-                            q[k] = q[k].clamp((0.005f64).ln(), (10.0f64).ln());
-                        }
+                        let q = clamp(q);
                         let l = self.loss(&q);
                         if l < best - 1e-12 {
                             best = l;
@@ -471,7 +539,7 @@ impl Problem<'_> {
             so /= 2.0;
             sh /= 2.0;
         }
-        unpack(&p)
+        (best, p)
     }
 }
 
@@ -588,10 +656,13 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
         let views = distinct(views.iter().copied());
         let a = views[0].0.anchor;
         let free = near([a[0] + prior.0[0], a[1], a[2] + prior.0[2]]);
+        let class = crate::scene::class_of(id);
         let problem = Problem {
             views: &views,
             prior: *prior,
             free: cells.map(|(_, fy)| (&free[..], *fy)),
+            loose_height: crate::scene::SURFACES.contains(&class.as_str())
+                || crate::scene::BASINS.contains(&class.as_str()),
         };
         let fit = rounded(problem.solve(), views.len());
         if *open {
@@ -621,17 +692,22 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
             views: &views,
             prior: *prior,
             free: None,
+            loose_height: false,
         };
         plan.assets
             .insert(asset.clone(), rounded(problem.solve(), views.len()));
     }
     // Spawn points and slice layouts, with the assets' fitted extents.
-    let mut spawns: BTreeMap<String, Vec<([f64; 3], u32)>> = BTreeMap::new();
+    // Per put key: placed centres and counts.
+    let mut by_key: BTreeMap<String, Vec<[f64; 4]>> = BTreeMap::new();
+    // Per receptacle: (centre, count, the largest footprint put there).
+    let mut spawns: BTreeMap<String, Vec<([f64; 3], u32, f64)>> = BTreeMap::new();
     let mut slices: BTreeMap<(String, u32), Vec<[f64; 3]>> = BTreeMap::new();
     for o in obs {
         match o {
             Observation::Put {
                 receptacle,
+                key,
                 asset,
                 half,
                 yaw,
@@ -642,22 +718,62 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
                     .as_ref()
                     .and_then(|a| plan.assets.get(a))
                     .map_or(*half, |b| b.half);
-                let Some(p) = back_project(cam, *bbox, half, *yaw) else {
+                // On a surface the object stands on its fitted top: the ray
+                // through the box's centre meets that height. Elsewhere (a
+                // shelf of unknown height) the depth is where the object's
+                // size matches the box.
+                let on_top = plan
+                    .statics
+                    .get(receptacle)
+                    .filter(|_| {
+                        crate::scene::SURFACES.contains(&crate::scene::class_of(receptacle).as_str())
+                    })
+                    .zip(parse_object_id(receptacle))
+                    .and_then(|(f, (_, _, y, _))| {
+                        let top = y + f.closed.offset[1] + f.closed.half[1] + half[1];
+                        let b = rect_of(*bbox);
+                        let q = cam.unproject((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0, 1.0);
+                        let dy = q[1] - cam.pos[1];
+                        let t = (top - cam.pos[1]) / dy;
+                        (dy.abs() > 1e-6 && (0.2..5.0).contains(&t)).then(|| {
+                            [
+                                cam.pos[0] + t * (q[0] - cam.pos[0]),
+                                top,
+                                cam.pos[2] + t * (q[2] - cam.pos[2]),
+                            ]
+                        })
+                    });
+                let Some(p) = on_top.or_else(|| back_project(cam, *bbox, half, *yaw)) else {
                     continue;
                 };
+                let placed = by_key.entry(key.clone()).or_default();
+                match placed.iter_mut().find(|q| {
+                    ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)).sqrt()
+                        < SPAWN_MERGE
+                }) {
+                    Some(q) => {
+                        for i in 0..3 {
+                            q[i] = (q[i] * q[3] + p[i]) / (q[3] + 1.0);
+                        }
+                        q[3] += 1.0;
+                    }
+                    None => placed.push([p[0], p[1], p[2], 1.0]),
+                }
                 let list = spawns.entry(receptacle.clone()).or_default();
                 let d = |q: &[f64; 3]| {
                     ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)).sqrt()
                 };
-                match list.iter_mut().find(|(q, _)| d(q) < SPAWN_MERGE) {
-                    Some((q, n)) => {
+                let reach = half[0].max(half[2]);
+                match list.iter_mut().find(|(q, _, _)| d(q) < SPAWN_MERGE) {
+                    Some((q, n, r)) => {
                         let k = *n as f64;
                         for i in 0..3 {
                             q[i] = (q[i] * k + p[i]) / (k + 1.0);
                         }
                         *n += 1;
+                        *r = r.max(reach);
                     }
-                    None => list.push((p, 1)),
+                    None => list.push((p, 1, reach)),
                 }
             }
             Observation::Slice {
@@ -672,7 +788,14 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
                 let offset = plan.assets.get(asset).map_or(*whole_prior, |b| b.offset);
                 let o = to_world(offset, whole.1);
                 let c = [whole.0[0] + o[0], whole.0[1] + o[1], whole.0[2] + o[2]];
-                if let Some(p) = back_project(cam, *bbox, *half, whole.1) {
+                // A slice's stored box is often the part the other slices
+                // leave visible: its size says little of its depth, so the
+                // slice lies at the whole's depth.
+                let _ = half;
+                let depth = cam.to_camera(c)[2];
+                if depth > 0.1 {
+                    let b = rect_of(*bbox);
+                    let p = cam.unproject((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0, depth);
                     let d = to_local([p[0] - c[0], p[1] - c[1], p[2] - c[2]], whole.1);
                     slices.entry((asset.clone(), *index)).or_default().push(d);
                 }
@@ -681,7 +804,10 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
         }
     }
     for (r, list) in spawns {
-        let mut pts: Vec<[f64; 3]> = list.into_iter().map(|(p, _)| p.map(mm)).collect();
+        let mut pts: Vec<[f64; 4]> = list
+            .into_iter()
+            .map(|(p, _, r)| [mm(p[0]), mm(p[1]), mm(p[2]), mm(r)])
+            .collect();
         pts.sort_by(|a, b| {
             a[0].total_cmp(&b[0])
                 .then(a[1].total_cmp(&b[1]))
@@ -689,6 +815,19 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
         });
         pts.dedup();
         plan.spawns.insert(r, pts);
+    }
+    for (key, mut placed) in by_key {
+        for q in placed.iter_mut() {
+            *q = [mm(q[0]), mm(q[1]), mm(q[2]), q[3]];
+        }
+        // Most often first; then by position (a fixed order).
+        placed.sort_by(|a, b| {
+            b[3].total_cmp(&a[3])
+                .then(a[0].total_cmp(&b[0]))
+                .then(a[1].total_cmp(&b[1]))
+                .then(a[2].total_cmp(&b[2]))
+        });
+        plan.puts.insert(key, placed);
     }
     for ((asset, index), mut ds) in slices {
         let mut m = [0.0; 3];
@@ -752,6 +891,7 @@ mod tests {
             views: &views,
             prior: ([0.0, 0.1, 0.1], [0.4, 0.27, 0.1]),
             free: None,
+            loose_height: false,
         };
         let (o, h) = p.solve();
         for k in 0..3 {
@@ -780,6 +920,7 @@ mod tests {
             views: &views,
             prior: ([0.0, 0.1, 0.1], [0.4, 0.27, 0.1]),
             free: None,
+            loose_height: false,
         };
         let (o, h) = p.solve();
         for k in 0..3 {
@@ -798,6 +939,7 @@ mod tests {
             views: &views,
             prior: ([0.0, 0.0, 0.0], [0.2, 0.3, 0.3]),
             free: None,
+            loose_height: false,
         };
         let (o, h) = p.solve();
         let r = project_box(&cam, [o[0], 0.9 + o[1], 2.0 + o[2]], h, 0.0).unwrap();

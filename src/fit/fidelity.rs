@@ -207,11 +207,11 @@ pub struct FidelitySample {
 }
 
 impl FidelitySample {
-    /// A CSV line: kind,task_id,t,target,class,thor x1..y2,proxy x1..y2,iou,centre_inside.
+    /// A CSV line: kind,task_id,t,target,class,thor x1..y2,proxy x1..y2,iou,centre_inside,new_pose.
     pub fn csv_line(&self) -> String {
         let b = |r: [i32; 4]| format!("{},{},{},{}", r[0], r[1], r[2], r[3]);
         format!(
-            "{},{},{},{},{},{},{},{:.4},{}\n",
+            "{},{},{},{},{},{},{},{:.4},{},{}\n",
             self.kind,
             self.place.0,
             self.place.1,
@@ -220,13 +220,14 @@ impl FidelitySample {
             b(self.thor),
             self.proxy.map_or(",,,".to_string(), b),
             self.iou,
-            self.centre_inside
+            self.centre_inside,
+            self.new_pose
         )
     }
 
     /// The CSV header of [`FidelitySample::csv_line`].
     pub const CSV_HEADER: &'static str =
-        "kind,task_id,t,target,class,thor_x1,thor_y1,thor_x2,thor_y2,proxy_x1,proxy_y1,proxy_x2,proxy_y2,iou,centre_inside\n";
+        "kind,task_id,t,target,class,thor_x1,thor_y1,thor_x2,thor_y2,proxy_x1,proxy_y1,proxy_x2,proxy_y2,iou,centre_inside,new_pose\n";
 }
 
 /// IoU of two boxes with inclusive pixel corners.

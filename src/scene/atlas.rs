@@ -61,10 +61,17 @@ pub struct PlanAtlas {
     /// Per movable asset (`objectName`).
     #[serde(default)]
     pub assets: BTreeMap<String, BoxFit>,
-    /// Per receptacle id: spawn points (world metres, the put object's
-    /// centre), sorted.
+    /// Per receptacle id: spawn points, sorted: the put object's centre
+    /// (world metres) and the largest footprint half extent (metres) of the
+    /// objects train saw put there (a larger object does not fit there).
     #[serde(default)]
-    pub spawns: BTreeMap<String, Vec<[f64; 3]>>,
+    pub spawns: BTreeMap<String, Vec<[f64; 4]>>,
+    /// Per put key (receptacle id, agent pose, object class: see
+    /// [`put_key`]): the centres train's puts under that key
+    /// left the object at, with how often, most often first. The outcome
+    /// of a key varies with what else lies in the receptacle.
+    #[serde(default)]
+    pub puts: BTreeMap<String, Vec<[f64; 4]>>,
     /// Per asset, per slice index: the slice centre's offset from the
     /// whole object's centre in its own frame.
     #[serde(default)]
@@ -290,6 +297,15 @@ pub fn to_world(v: [f64; 3], yaw_deg: f64) -> [f64; 3] {
 pub fn to_local(v: [f64; 3], yaw_deg: f64) -> [f64; 3] {
     let (s, c) = yaw_deg.to_radians().sin_cos();
     [v[0] * c - v[2] * s, v[1], v[0] * s + v[2] * c]
+}
+
+/// The key of a put (contract §4): receptacle id, the agent's grid pose
+/// and the put object's class, as `Receptacle|..@gx,gz,rotation,horizon@Class`.
+pub fn put_key(receptacle: &str, pose: &crate::geometry::Pose, class: &str) -> String {
+    format!(
+        "{receptacle}@{},{},{},{}@{class}",
+        pose.gx, pose.gz, pose.rotation, pose.horizon
+    )
 }
 
 /// Rounds to a millimetre (the file's resolution; keeps it compact).

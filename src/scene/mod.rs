@@ -239,6 +239,26 @@ pub fn assemble(
     for (o, c) in objects.iter_mut().zip(containers) {
         o.container = c;
     }
+    // A basin lies below the surface around it (THOR's counter has a hole
+    // there): it is drawn over the smallest surface, sink or bathtub whose
+    // footprint holds its centre, and what lies in it over the basin.
+    for k in 0..objects.len() {
+        if !BASINS.contains(&objects[k].class.as_str()) || objects[k].container.is_some() {
+            continue;
+        }
+        let c = objects[k].center;
+        let area = |o: &SceneObject| o.half[0] * o.half[2];
+        objects[k].container = (0..objects.len())
+            .filter(|&r| {
+                let o = &objects[r];
+                r != k
+                    && (SURFACES.contains(&o.class.as_str())
+                        || matches!(o.class.as_str(), "Sink" | "Bathtub"))
+                    && (c[0] - o.center[0]).abs() <= o.half[0]
+                    && (c[2] - o.center[2]).abs() <= o.half[2]
+            })
+            .min_by(|&a, &b| area(&objects[a]).total_cmp(&area(&objects[b])).then(a.cmp(&b)));
+    }
     // Floor: one slab under the reachable area's box (plus a margin) and
     // every object (the walls must not hide what stands against them).
     let (minx, minz, maxx, maxz) = layout.bbox;

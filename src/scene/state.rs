@@ -285,11 +285,13 @@ pub fn is_slice_id(id: &str) -> bool {
     id.split('|').count() > 4 && id.rsplit('|').next().is_some_and(|l| l.contains("Sliced"))
 }
 
-/// Another object's centre this near (horizontally, metres) takes a spawn
-/// point.
-pub const SPAWN_TAKEN: f64 = 0.1;
-/// ... and at most this far above or below it.
-pub const SPAWN_TAKEN_DY: f64 = 0.2;
+/// Another object takes a spawn point when their centres are nearer
+/// (horizontally) than this share of the sum of their footprints' largest
+/// half extents, and their heights overlap.
+pub const SPAWN_TAKEN: f64 = 0.7;
+/// An object fits a spawn point where train put one this much (metres of
+/// footprint half extent) smaller.
+pub const SPAWN_FIT: f64 = 0.01;
 
 /// The object held before each step (`steps.held_object`): set by a
 /// `PickupObject`, cleared by a `PutObject`, as in [`SceneState`].
@@ -450,18 +452,17 @@ impl SceneState {
         x.half = b.half;
     }
 
-    /// The atlas's spawn point of receptacle `r` for a put of `o` from an
-    /// eye at `eye`: the nearest one whose place no other object of the
-    /// scene takes (the nearest of all when every one is taken); `None`
-    /// when the atlas has no spawn points for `r`.
-    fn spawn_point(&self, o: usize, r: usize, eye: [f64; 3]) -> Option<[f64; 3]> {
+    /// Where the atlas puts `o` into receptacle `r` by an agent at `pose`
+    /// (centred at `agent`). A put key train saw: the first of its placed
+    /// centres (most often first) no other object of the scene takes.
+    /// Else THOR's PutObject replayed on the receptacle's spawn points: the
+    /// nearest one to the agent where `o` fits (train put an object as
+    /// large there) and no other object lies (the nearest where it fits
+    /// when every one is taken). `None` when the atlas knows neither.
+    fn spawn_point(&self, o: usize, r: usize, pose: &Pose, agent: [f64; 3]) -> Option<[f64; 3]> {
         let plan = self.scene.atlas.as_ref()?;
-        let points = plan.spawns.get(&self.scene.objects[r].id)?;
-        let d2 = |p: &[f64; 3]| {
-            (p[0] - eye[0]).powi(2) + (p[1] - eye[1]).powi(2) + (p[2] - eye[2]).powi(2)
-        };
-        let mut order: Vec<usize> = (0..points.len()).collect();
-        order.sort_by(|&a, &b| d2(&points[a]).total_cmp(&d2(&points[b])).then(a.cmp(&b)));
+        let oh = self.scene.objects[o].half;
+        let reach = oh[0].max(oh[2]);
         let vol = |x: &SceneObject| x.half[0] * x.half[1] * x.half[2];
         let r_vol = vol(&self.scene.objects[r]);
         let taken = |p: &[f64; 3]| {
@@ -471,10 +472,40 @@ impl SceneState {
                     && x.kind == Kind::Object
                     && !x.hidden
                     && vol(x) < r_vol
-                    && (x.center[0] - p[0]).hypot(x.center[2] - p[2]) < SPAWN_TAKEN
-                    && (x.center[1] - p[1]).abs() < SPAWN_TAKEN_DY
+                    && (x.center[0] - p[0]).hypot(x.center[2] - p[2])
+                        < SPAWN_TAKEN * (reach + x.half[0].max(x.half[2]))
+                    && (x.center[1] - p[1]).abs() < oh[1] + x.half[1]
             })
         };
+        // A put key train saw: where its puts left the object, most often
+        // first, the first one free.
+        let key = super::atlas::put_key(
+            &self.scene.objects[r].id,
+            pose,
+            &self.scene.objects[o].class,
+        );
+        if let Some(placed) = plan.puts.get(&key) {
+            let pts: Vec<[f64; 3]> = placed.iter().map(|p| [p[0], p[1], p[2]]).collect();
+            if let Some(p) = pts.iter().find(|p| !taken(p)).or(pts.first()) {
+                return Some(*p);
+            }
+        }
+        let all = plan.spawns.get(&self.scene.objects[r].id)?;
+        let fits: Vec<[f64; 3]> = all
+            .iter()
+            .filter(|p| p[3] + SPAWN_FIT >= reach)
+            .map(|p| [p[0], p[1], p[2]])
+            .collect();
+        let points: Vec<[f64; 3]> = if fits.is_empty() {
+            all.iter().map(|p| [p[0], p[1], p[2]]).collect()
+        } else {
+            fits
+        };
+        let d2 = |p: &[f64; 3]| {
+            (p[0] - agent[0]).powi(2) + (p[1] - agent[1]).powi(2) + (p[2] - agent[2]).powi(2)
+        };
+        let mut order: Vec<usize> = (0..points.len()).collect();
+        order.sort_by(|&a, &b| d2(&points[a]).total_cmp(&d2(&points[b])).then(a.cmp(&b)));
         let first = *order.first()?;
         Some(
             order
@@ -560,9 +591,9 @@ impl SceneState {
             eye_y,
             seen,
         };
-        let eye = [pose.x(), eye_y, pose.z()];
+        let agent = [pose.x(), eye_y - crate::geometry::CAMERA_Y_OFFSET, pose.z()];
         let to = self
-            .spawn_point(o, r, eye)
+            .spawn_point(o, r, pose, agent)
             .unwrap_or_else(|| place(&rules.put_rule(&class), &ctx));
         let from = self.scene.objects[o].center;
         let d = [to[0] - from[0], to[1] - from[1], to[2] - from[2]];

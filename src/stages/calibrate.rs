@@ -342,11 +342,17 @@ pub fn run(
         write_atomic(p, md.as_bytes())?;
     }
     if let Some(p) = &cfg.samples_out {
-        let mut csv = FidelitySample::CSV_HEADER.to_string();
-        for s in &with_atlas {
-            csv.push_str(&s.csv_line());
+        let csv = |samples: &[FidelitySample]| {
+            let mut csv = FidelitySample::CSV_HEADER.to_string();
+            for s in samples {
+                csv.push_str(&s.csv_line());
+            }
+            csv
+        };
+        write_atomic(p, csv(&with_atlas).as_bytes())?;
+        if !kfold.is_empty() {
+            write_atomic(&p.with_extension("kfold.csv"), csv(&kfold).as_bytes())?;
         }
-        write_atomic(p, csv.as_bytes())?;
     }
     Ok((table, Some(md), report))
 }
