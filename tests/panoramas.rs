@@ -424,3 +424,65 @@ fn frames_as_mcap_for_foxglove() {
         .join("frames/valid_unseen/trial_T20190908_113610_425142.mcap")
         .exists());
 }
+
+/// `calibrate --atlas-out` is reproducible: the same splits give the same
+/// atlas bytes whatever the thread count, and `panoramas` reads it back.
+#[test]
+fn calibrate_fits_the_same_atlas_twice_and_panoramas_draws_with_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let atlas = |name: &str, jobs: &str| {
+        let path = tmp.path().join(name);
+        let sizes = tmp.path().join(format!("{name}.sizes.json"));
+        let (code, _, err) = run(&[
+            "calibrate",
+            "-q",
+            "--fit-splits",
+            "valid_seen",
+            "--refine",
+            "1",
+            "--jobs",
+            jobs,
+            "--out",
+            sizes.to_str().unwrap(),
+            "--atlas-out",
+            path.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 0, "{err}");
+        std::fs::read(path).unwrap()
+    };
+    let a = atlas("a.zst", "1");
+    let b = atlas("b.zst", "2");
+    assert!(a == b, "two fits of the same splits differ");
+    let fitted = alfred_prep::scene::atlas::Atlas::from_zstd(&a).unwrap();
+    assert!(
+        fitted.plans.values().any(|p| !p.statics.is_empty() && !p.assets.is_empty()),
+        "the fixture's episodes give statics and assets"
+    );
+    // Drawn with the fitted atlas, with none, and with the committed one:
+    // the manifest says which, and the atlas changes the boxes.
+    let boxes = |out: &std::path::Path, atlas: &str| {
+        let (code, err) = panoramas(out, &["--steps", "all", "--atlas", atlas]);
+        assert_eq!(code, 0, "{err}");
+        let m: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("manifest.json")).unwrap()).unwrap();
+        let t = concat(&read_table(&out.join("panoramas")));
+        (
+            m["stages"]["panoramas"]["arguments"]["atlas"].clone(),
+            format!("{:?}", t.column_by_name("detections").unwrap()),
+        )
+    };
+    let path = tmp.path().join("a.zst");
+    let (with_name, with) = boxes(&tmp.path().join("with"), path.to_str().unwrap());
+    let (none_name, none) = boxes(&tmp.path().join("none"), "none");
+    let (emb_name, _) = boxes(&tmp.path().join("emb"), "embedded");
+    assert_eq!(with_name, serde_json::json!(path.to_str().unwrap()));
+    assert_eq!(none_name, serde_json::json!("none"));
+    assert_eq!(emb_name, serde_json::json!("embedded"));
+    assert_ne!(with, none, "the atlas changes what is drawn");
+    // A broken atlas file is refused before anything runs, naming it.
+    let bad = tmp.path().join("bad.zst");
+    std::fs::write(&bad, b"not an atlas").unwrap();
+    let (code, err) = panoramas(&tmp.path().join("bad"), &["--atlas", bad.to_str().unwrap()]);
+    assert_ne!(code, 0);
+    assert!(err.contains("bad.zst") && err.contains("not a scene atlas"), "{err}");
+}

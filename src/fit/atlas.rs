@@ -955,6 +955,8 @@ mod tests {
         let v = view_of(cam, c, half, c);
         let p = back_project(&cam, v.bbox, half, 0.0).unwrap();
         let d = ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt();
-        assert!(d < 0.05, "{p:?} vs {c:?}");
+        // The depth comes from a size in whole pixels (a 10 cm box 1.3 m
+        // away is 20 px): within 6 % of it.
+        assert!(d < 0.08, "{p:?} vs {c:?}");
     }
 }

@@ -239,11 +239,15 @@ pub fn assemble(
     for (o, c) in objects.iter_mut().zip(containers) {
         o.container = c;
     }
-    // A basin lies below the surface around it (THOR's counter has a hole
-    // there): it is drawn over the smallest surface, sink or bathtub whose
-    // footprint holds its centre, and what lies in it over the basin.
+    // A basin the atlas fitted lies below the surface around it (THOR's
+    // counter has a hole there): it is drawn over the smallest surface,
+    // sink or bathtub whose footprint holds its centre, and what lies in it
+    // over the basin. (A class-level basin is a slab at the surface's top.)
     for k in 0..objects.len() {
-        if !BASINS.contains(&objects[k].class.as_str()) || objects[k].container.is_some() {
+        if !BASINS.contains(&objects[k].class.as_str())
+            || objects[k].container.is_some()
+            || !fitted.contains(&k)
+        {
             continue;
         }
         let c = objects[k].center;

@@ -874,6 +874,139 @@ mod tests {
         assert_eq!(s.placed(APPLE), Some(&Placed::Carried));
     }
 
+    /// The scene with an atlas giving the counter three spawn points (near
+    /// to far from the agent at the origin) and a static box for the fridge
+    /// open; a second counter outside the atlas.
+    fn atlas_scene() -> Scene {
+        let mut plan = crate::scene::atlas::PlanAtlas::default();
+        plan.spawns.insert(
+            COUNTER.into(),
+            vec![
+                [1.3, 0.94, 0.2, 0.2],
+                [0.6, 0.94, 0.0, 0.2],
+                [0.8, 0.94, 0.1, 0.05],
+            ],
+        );
+        plan.statics.insert(
+            FRIDGE.into(),
+            crate::scene::atlas::StaticFit {
+                closed: crate::scene::atlas::BoxFit {
+                    offset: [0.0, 0.9, 0.0],
+                    half: [0.4, 0.9, 0.4],
+                    views: 1,
+                },
+                open: Some(crate::scene::atlas::BoxFit {
+                    offset: [-0.3, 0.9, -0.2],
+                    half: [0.7, 0.9, 0.6],
+                    views: 1,
+                }),
+            },
+        );
+        let mut sc = scene();
+        sc.objects.push(object(
+            "CounterTop|-01.00|+00.90|-02.00",
+            [-1.0, 0.87, -2.0],
+            [0.5, 0.03, 0.5],
+        ));
+        sc.atlas = Some(std::sync::Arc::new(plan));
+        sc
+    }
+
+    fn near(a: [f64; 3], b: [f64; 3]) {
+        assert!((0..3).all(|k| (a[k] - b[k]).abs() < 1e-9), "{a:?} vs {b:?}");
+    }
+
+    #[test]
+    fn a_put_lands_on_the_nearest_free_spawn_point_where_it_fits() {
+        let ep = episode(&[
+            (Action::PickupObject, Some(BOWL), None),
+            (Action::PutObject, Some(BOWL), Some(COUNTER)),
+        ]);
+        let rules = table();
+        // The bowl (half width 0.1) does not fit the nearest-but-one point
+        // (train put only 0.05 m objects there): the nearest is (0.6, 0, 0).
+        let mut s = SceneState::new(atlas_scene(), &ep);
+        step(&mut s, &ep, 0, &rules);
+        step(&mut s, &ep, 1, &rules);
+        near(s.object(BOWL).unwrap().center, [0.6, 0.94, 0.0]);
+        // A mug already standing at (0.6, 0, 0) takes that point: the next
+        // one where the bowl fits.
+        let mut sc = atlas_scene();
+        sc.objects.push(object(
+            "Mug|+00.60|+00.90|+00.00",
+            [0.6, 0.95, 0.0],
+            [0.05, 0.05, 0.05],
+        ));
+        let mut s = SceneState::new(sc, &ep);
+        step(&mut s, &ep, 0, &rules);
+        step(&mut s, &ep, 1, &rules);
+        near(s.object(BOWL).unwrap().center, [1.3, 0.94, 0.2]);
+    }
+
+    #[test]
+    fn a_put_key_train_saw_takes_its_most_frequent_free_place() {
+        let ep = episode(&[
+            (Action::PickupObject, Some(BOWL), None),
+            (Action::PutObject, Some(BOWL), Some(COUNTER)),
+        ]);
+        let rules = table();
+        let mut sc = atlas_scene();
+        let key = crate::scene::atlas::put_key(COUNTER, &POSE, "Bowl");
+        std::sync::Arc::make_mut(sc.atlas.as_mut().unwrap())
+            .puts
+            .insert(key, vec![[1.1, 0.94, -0.1, 3.0], [0.9, 0.94, 0.3, 1.0]]);
+        let mut s = SceneState::new(sc.clone(), &ep);
+        step(&mut s, &ep, 0, &rules);
+        step(&mut s, &ep, 1, &rules);
+        near(s.object(BOWL).unwrap().center, [1.1, 0.94, -0.1]);
+        sc.objects.push(object(
+            "Mug|+01.10|+00.90|-00.10",
+            [1.1, 0.95, -0.1],
+            [0.05, 0.05, 0.05],
+        ));
+        let mut s = SceneState::new(sc, &ep);
+        step(&mut s, &ep, 0, &rules);
+        step(&mut s, &ep, 1, &rules);
+        near(s.object(BOWL).unwrap().center, [0.9, 0.94, 0.3]);
+    }
+
+    #[test]
+    fn a_put_outside_the_atlas_follows_the_class_rule() {
+        let other = "CounterTop|-01.00|+00.90|-02.00";
+        let ep = episode(&[
+            (Action::PickupObject, Some(BOWL), None),
+            (Action::PutObject, Some(BOWL), Some(other)),
+        ]);
+        let rules = table();
+        let mut with = SceneState::new(atlas_scene(), &ep);
+        let mut plain_scene = atlas_scene();
+        plain_scene.atlas = None;
+        let mut without = SceneState::new(plain_scene, &ep);
+        for k in 0..2 {
+            step(&mut with, &ep, k, &rules);
+            step(&mut without, &ep, k, &rules);
+        }
+        let c = with.object(BOWL).unwrap().center;
+        assert_eq!(c, without.object(BOWL).unwrap().center);
+        assert!((c[2] + 2.0).abs() < 0.5, "on the other counter: {c:?}");
+    }
+
+    #[test]
+    fn an_opened_receptacle_takes_the_atlas_box_of_it_open() {
+        let ep = episode(&[
+            (Action::OpenObject, Some(FRIDGE), None),
+            (Action::CloseObject, Some(FRIDGE), None),
+        ]);
+        let rules = table();
+        let mut s = SceneState::new(atlas_scene(), &ep);
+        step(&mut s, &ep, 0, &rules);
+        let f = s.object(FRIDGE).unwrap();
+        assert_eq!((f.center, f.half), ([-0.3, 0.9, 1.8], [0.7, 0.9, 0.6]));
+        step(&mut s, &ep, 1, &rules);
+        let f = s.object(FRIDGE).unwrap();
+        assert_eq!((f.center, f.half), ([0.0, 0.9, 2.0], [0.4, 0.9, 0.4]));
+    }
+
     #[test]
     fn put_without_a_rule_centres_on_the_receptacle_top() {
         let ep = episode(&[
