@@ -455,7 +455,10 @@ fn calibrate_fits_the_same_atlas_twice_and_panoramas_draws_with_it() {
     assert!(a == b, "two fits of the same splits differ");
     let fitted = alfred_prep::scene::atlas::Atlas::from_zstd(&a).unwrap();
     assert!(
-        fitted.plans.values().any(|p| !p.statics.is_empty() && !p.assets.is_empty()),
+        fitted
+            .plans
+            .values()
+            .any(|p| !p.statics.is_empty() && !p.assets.is_empty()),
         "the fixture's episodes give statics and assets"
     );
     // Drawn with the fitted atlas, with none, and with the committed one:
@@ -484,5 +487,8 @@ fn calibrate_fits_the_same_atlas_twice_and_panoramas_draws_with_it() {
     std::fs::write(&bad, b"not an atlas").unwrap();
     let (code, err) = panoramas(&tmp.path().join("bad"), &["--atlas", bad.to_str().unwrap()]);
     assert_ne!(code, 0);
-    assert!(err.contains("bad.zst") && err.contains("not a scene atlas"), "{err}");
+    assert!(
+        err.contains("bad.zst") && err.contains("not a scene atlas"),
+        "{err}"
+    );
 }

@@ -121,6 +121,7 @@ fn every_command_of_the_readme_runs() {
         "show.png",
         "metrics.md",
         "sizes.json",
+        "atlas.json.zst",
     ] {
         assert!(out.join(f).exists(), "{f} missing");
     }

@@ -228,7 +228,10 @@ pub struct AtlasArg {
 impl AtlasArg {
     /// The choice, checked now (a bad file is an error before anything
     /// runs).
-    pub fn choice(&self, settings: Settings) -> anyhow::Result<alfred_prep::scene::atlas::AtlasChoice> {
+    pub fn choice(
+        &self,
+        settings: Settings,
+    ) -> anyhow::Result<alfred_prep::scene::atlas::AtlasChoice> {
         let c = alfred_prep::scene::atlas::AtlasChoice::parse(&self.atlas);
         c.load(alfred_prep::alfred::source::cap_bytes(settings.max_file_mb))?;
         Ok(c)

@@ -205,9 +205,7 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
                 }
             } else if is_slice_id(t) {
                 let whole = t.rsplit_once('|').map(|(w, _)| w.to_string());
-                let index = t
-                    .rsplit_once('_')
-                    .and_then(|(_, n)| n.parse::<u32>().ok());
+                let index = t.rsplit_once('_').and_then(|(_, n)| n.parse::<u32>().ok());
                 let first = action == Action::PickupObject && !picked.contains(t);
                 if let (Some(w), Some(index), true) = (whole, index, first) {
                     if let (Some(asset), Some((pivot, yaw)), Some((c, _))) = (
@@ -279,9 +277,7 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
 }
 
 fn state_placed(walk: &mut EpisodeScene, t: usize, id: &str) -> Option<bool> {
-    walk.at(t)
-        .placed(id)
-        .map(|p| matches!(p, Placed::Initial))
+    walk.at(t).placed(id).map(|p| matches!(p, Placed::Initial))
 }
 
 /// Corners of a box (centre, half extents, yaw) in camera coordinates.
@@ -307,7 +303,12 @@ const NEAR: f64 = 0.05;
 /// or outside the image.
 pub fn project_box(cam: &Camera, c: [f64; 3], h: [f64; 3], yaw: f64) -> Option<[f64; 4]> {
     let k = camera_corners(cam, c, h, yaw);
-    let mut r = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
+    let mut r = [
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    ];
     let mut add = |p: [f64; 3]| {
         let (u, v) = cam.project_camera(p);
         r[0] = r[0].min(u);
@@ -344,7 +345,12 @@ pub fn project_box(cam: &Camera, c: [f64; 3], h: [f64; 3], yaw: f64) -> Option<[
 
 /// The continuous rectangle of an inclusive box.
 fn rect_of(b: [i32; 4]) -> [f64; 4] {
-    [b[0] as f64, b[1] as f64, (b[2] + 1) as f64, (b[3] + 1) as f64]
+    [
+        b[0] as f64,
+        b[1] as f64,
+        (b[2] + 1) as f64,
+        (b[3] + 1) as f64,
+    ]
 }
 
 /// IoU of two continuous rectangles.
@@ -457,8 +463,15 @@ impl Problem<'_> {
             let r = 1.0 + 2.0 * h[k];
             b[k] = (o[k] - r, o[k] + r);
             let h = h[k].max(0.005);
-            let most = if k == 1 && self.loose_height { 1.0 } else { 0.25 };
-            b[3 + k] = ((h / 4.0).max(0.005).ln(), (h * 4.0).max(most).min(10.0).ln());
+            let most = if k == 1 && self.loose_height {
+                1.0
+            } else {
+                0.25
+            };
+            b[3 + k] = (
+                (h / 4.0).max(0.005).ln(),
+                (h * 4.0).max(most).min(10.0).ln(),
+            );
         }
         b
     }
@@ -472,7 +485,14 @@ impl Problem<'_> {
             h0[1].max(0.005).ln(),
             h0[2].max(0.005).ln(),
         ];
-        let p0 = [self.prior.0[0], self.prior.0[1], self.prior.0[2], lh[0], lh[1], lh[2]];
+        let p0 = [
+            self.prior.0[0],
+            self.prior.0[1],
+            self.prior.0[2],
+            lh[0],
+            lh[1],
+            lh[2],
+        ];
         let mut out = vec![p0];
         for (v, _) in self.views.iter().take(3) {
             let o = to_world(self.prior.0, v.yaw);
@@ -482,8 +502,13 @@ impl Problem<'_> {
                 continue;
             }
             let b = rect_of(v.bbox);
-            let q = v.cam.unproject((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0, depth);
-            let d = to_local([q[0] - v.anchor[0], q[1] - v.anchor[1], q[2] - v.anchor[2]], v.yaw);
+            let q = v
+                .cam
+                .unproject((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0, depth);
+            let d = to_local(
+                [q[0] - v.anchor[0], q[1] - v.anchor[1], q[2] - v.anchor[2]],
+                v.yaw,
+            );
             out.push([d[0], d[1], d[2], lh[0], lh[1], lh[2]]);
         }
         out
@@ -587,6 +612,11 @@ fn rounded(b: ([f64; 3], [f64; 3]), views: usize) -> BoxFit {
 /// Spawn points this near (metres) are one.
 const SPAWN_MERGE: f64 = 0.08;
 
+/// A box prior: centre offset and half extents.
+pub type Prior = ([f64; 3], [f64; 3]);
+/// Each floor plan's reachable cells (metres) and floor height.
+pub type PlanCells = BTreeMap<String, (Vec<(f64, f64)>, f64)>;
+
 /// The observations of one floor plan, with the episode each came from.
 pub type PlanObservations = Vec<(usize, Observation)>;
 
@@ -596,14 +626,15 @@ pub type PlanObservations = Vec<(usize, Observation)>;
 /// folds for a k-fold figure).
 pub fn fit_atlas(
     by_plan: &BTreeMap<String, PlanObservations>,
-    cells: &BTreeMap<String, (Vec<(f64, f64)>, f64)>,
+    cells: &PlanCells,
     keep: &(dyn Fn(usize) -> bool + Sync),
     source: String,
 ) -> Atlas {
     let plans: Vec<(String, PlanAtlas)> = by_plan
         .par_iter()
         .map(|(fp, obs)| {
-            let obs: Vec<&Observation> = obs.iter().filter(|(e, _)| keep(*e)).map(|o| &o.1).collect();
+            let obs: Vec<&Observation> =
+                obs.iter().filter(|(e, _)| keep(*e)).map(|o| &o.1).collect();
             (fp.clone(), fit_plan(&obs, cells.get(fp)))
         })
         .collect();
@@ -619,8 +650,8 @@ pub fn fit_atlas(
 }
 
 fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> PlanAtlas {
-    let mut statics: BTreeMap<(String, bool), (Vec<View>, ([f64; 3], [f64; 3]))> = BTreeMap::new();
-    let mut assets: BTreeMap<String, (Vec<View>, ([f64; 3], [f64; 3]))> = BTreeMap::new();
+    let mut statics: BTreeMap<(String, bool), (Vec<View>, Prior)> = BTreeMap::new();
+    let mut assets: BTreeMap<String, (Vec<View>, Prior)> = BTreeMap::new();
     for o in obs {
         match o {
             Observation::Static {
@@ -726,7 +757,8 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
                     .statics
                     .get(receptacle)
                     .filter(|_| {
-                        crate::scene::SURFACES.contains(&crate::scene::class_of(receptacle).as_str())
+                        crate::scene::SURFACES
+                            .contains(&crate::scene::class_of(receptacle).as_str())
                     })
                     .zip(parse_object_id(receptacle))
                     .and_then(|(f, (_, _, y, _))| {
@@ -886,7 +918,10 @@ mod tests {
             Camera::new(-0.5, 0.9, 2.0, 90.0, 15.0),
             Camera::new(2.75, 0.9, 2.25, 270.0, 30.0),
         ];
-        let views: Vec<(View, u32)> = cams.iter().map(|&cam| (view_of(cam, c, half, anchor), 1)).collect();
+        let views: Vec<(View, u32)> = cams
+            .iter()
+            .map(|&cam| (view_of(cam, c, half, anchor), 1))
+            .collect();
         let p = Problem {
             views: &views,
             prior: ([0.0, 0.1, 0.1], [0.4, 0.27, 0.1]),
@@ -913,7 +948,10 @@ mod tests {
             Camera::new(-0.5, 0.9, 2.0, 90.0, 15.0),
             Camera::new(2.75, 0.9, 2.25, 270.0, 30.0),
         ];
-        let mut views: Vec<(View, u32)> = cams.iter().map(|&cam| (view_of(cam, c, half, anchor), 1)).collect();
+        let mut views: Vec<(View, u32)> = cams
+            .iter()
+            .map(|&cam| (view_of(cam, c, half, anchor), 1))
+            .collect();
         let b = &mut views[0].0.bbox;
         b[0] = (b[0] + b[2]) / 2;
         let p = Problem {

@@ -16,8 +16,7 @@ use crate::render::Renderer;
 use crate::replay::replay;
 use crate::scene::sizes::{median, SizeTable};
 use crate::scene::state::{
-    place, slice_center, Anchor, EpisodeScene, Height, Placed, PutContext, PutRule,
-    SliceRule, Spot,
+    place, slice_center, Anchor, EpisodeScene, Height, Placed, PutContext, PutRule, SliceRule, Spot,
 };
 use crate::scene::{class_of, Scene};
 
@@ -734,9 +733,7 @@ pub fn fit_slice_rules(samples: &[RuleSample], min_samples: usize) -> BTreeMap<S
 /// interactions and contract §4's state kinds), the held-object check, then
 /// first interactions per class.
 pub fn fidelity_markdown(samples: &[FidelitySample], split: &str, held: (usize, usize)) -> String {
-    let line = |name: &str, v: &[&FidelitySample]| {
-        format!("| {name} | {} |\n", figures(v))
-    };
+    let line = |name: &str, v: &[&FidelitySample]| format!("| {name} | {} |\n", figures(v));
     let of = |kind: &str| -> Vec<&FidelitySample> {
         samples.iter().filter(|s| s.kind == kind).collect()
     };

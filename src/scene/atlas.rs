@@ -235,10 +235,12 @@ impl Atlas {
     /// Every number finite and within range: offsets within ±20 m, half
     /// extents in (0, 20] m, spawn points within ±1000 m.
     pub fn check(&self) -> Result<(), String> {
-        let offset = |what: &str, v: &[f64; 3]| match v.iter().find(|x| !(x.is_finite() && x.abs() <= 20.0)) {
-            Some(x) => Err(format!("{what}: offset {x:?} is not within ±20 m")),
-            None => Ok(()),
-        };
+        let offset =
+            |what: &str, v: &[f64; 3]| match v.iter().find(|x| !(x.is_finite() && x.abs() <= 20.0))
+            {
+                Some(x) => Err(format!("{what}: offset {x:?} is not within ±20 m")),
+                None => Ok(()),
+            };
         let half = |what: &str, v: &[f64; 3]| match v
             .iter()
             .find(|x| !(x.is_finite() && **x > 0.0 && **x <= 20.0))
@@ -361,10 +363,15 @@ mod tests {
         );
         a.plans.insert("FloorPlan1".into(), Arc::new(p));
         let err = Atlas::from_zstd(&a.to_zstd()).unwrap_err();
-        assert!(err.contains("plans.FloorPlan1.assets.Apple_1: half extent 0.0"), "{err}");
+        assert!(
+            err.contains("plans.FloorPlan1.assets.Apple_1: half extent 0.0"),
+            "{err}"
+        );
         assert!(Atlas::from_zstd(b"not zstd").is_err());
         a.plans.clear();
         a.version = 99;
-        assert!(Atlas::from_zstd(&a.to_zstd()).unwrap_err().contains("version 99"));
+        assert!(Atlas::from_zstd(&a.to_zstd())
+            .unwrap_err()
+            .contains("version 99"));
     }
 }

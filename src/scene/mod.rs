@@ -261,7 +261,11 @@ pub fn assemble(
                     && (c[0] - o.center[0]).abs() <= o.half[0]
                     && (c[2] - o.center[2]).abs() <= o.half[2]
             })
-            .min_by(|&a, &b| area(&objects[a]).total_cmp(&area(&objects[b])).then(a.cmp(&b)));
+            .min_by(|&a, &b| {
+                area(&objects[a])
+                    .total_cmp(&area(&objects[b]))
+                    .then(a.cmp(&b))
+            });
     }
     // Floor: one slab under the reachable area's box (plus a margin) and
     // every object (the walls must not hide what stands against them).

@@ -443,8 +443,13 @@ impl SceneState {
         let Some(fit) = plan.statics.get(&x.id) else {
             return;
         };
-        let b = if open { fit.open.as_ref() } else { Some(&fit.closed) };
-        let (Some(b), Some((_, px, py, pz))) = (b, crate::alfred::object_id::parse_object_id(&x.id))
+        let b = if open {
+            fit.open.as_ref()
+        } else {
+            Some(&fit.closed)
+        };
+        let (Some(b), Some((_, px, py, pz))) =
+            (b, crate::alfred::object_id::parse_object_id(&x.id))
         else {
             return;
         };

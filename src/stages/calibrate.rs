@@ -13,13 +13,13 @@ use crate::fit::fidelity::{
     held_detections, pose_keys, refine, rule_samples, size_samples, ClassSamples, FidelitySample,
     PoseKey, FIRST, STATE_KINDS,
 };
-use crate::scene::atlas::Atlas;
 use crate::io::write_atomic;
 use crate::pipeline::driver::{Episodes, Keep, Read};
 use crate::pipeline::report::RunReport;
 use crate::pipeline::stage::StageCtx;
 use crate::pipeline::StageError;
 use crate::render::proxy::ProxyRenderer;
+use crate::scene::atlas::Atlas;
 use crate::scene::sizes::SizeTable;
 use crate::scene::{assemble, FloorPlans, Scene};
 
@@ -239,7 +239,7 @@ pub fn run(
         }]
     })?;
     let mut by_plan: BTreeMap<String, PlanObservations> = BTreeMap::new();
-    let mut cells: BTreeMap<String, (Vec<(f64, f64)>, f64)> = BTreeMap::new();
+    let mut cells: crate::fit::atlas::PlanCells = BTreeMap::new();
     let mut fold_of_episode: Vec<usize> = Vec::new();
     let mut keys: Vec<Vec<PoseKey>> = Vec::new();
     for (e, a) in per_episode.into_iter().enumerate() {
@@ -406,7 +406,7 @@ fn atlas_comparison(
     folds: usize,
     fit_splits: &[String],
 ) -> String {
-    let mut md = format!(
+    let mut md = String::from(
         "\n## The scene atlas\n\nEach kind overall and on its new-pose subset (no fit episode interacted with the same object or asset from that pose).\n\n\
          | set | kind | targets | detected % | centre inside % | median IoU |\n|---|---|---|---|---|---|\n"
     );
@@ -415,7 +415,10 @@ fn atlas_comparison(
         (format!("{split}, class-level only"), without),
     ];
     if folds >= 2 {
-        sets.push((format!("{}, {folds}-fold by episode, atlas", fit_splits.join(",")), kfold));
+        sets.push((
+            format!("{}, {folds}-fold by episode, atlas", fit_splits.join(",")),
+            kfold,
+        ));
     }
     for (name, samples) in sets {
         for kind in std::iter::once(FIRST).chain(STATE_KINDS) {
