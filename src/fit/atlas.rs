@@ -169,13 +169,15 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
         } else {
             it.object_id.clone()
         };
-        let state = walk.at(it.t);
-        if let (Some(t), Some(bbox)) = (&target, it.bbox) {
+        // The target lies where the episode started it (for a SliceObject,
+        // the whole object being sliced).
+        let initial_place = target
+            .as_ref()
+            .is_some_and(|t| matches!(walk.at(it.t).placed(t), Some(Placed::Initial)));
+        let bbox = it.bbox.filter(|b| b[2] >= b[0] && b[3] >= b[1]);
+        if let (Some(t), Some(bbox)) = (&target, bbox) {
             let cam = view_camera(&poses[it.t], ep.init_y, 0);
-            let ok_box = bbox[2] >= bbox[0] && bbox[3] >= bbox[1];
-            let initial_place = matches!(state.placed(t), Some(Placed::Initial));
-            if !ok_box {
-            } else if let Some((asset, pivot, yaw)) = movable.get(t) {
+            if let Some((asset, pivot, yaw)) = movable.get(t) {
                 if initial_place && !picked.contains(t) {
                     if let Some((c, h)) = boxes.get(t) {
                         let d = [c[0] - pivot[0], c[1] - pivot[1], c[2] - pivot[2]];
@@ -265,8 +267,8 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
                 open.remove(o);
             }
             (Action::SliceObject, Some(o)) => {
-                let at_start = matches!(state_placed(&mut walk, it.t, o), Some(true));
-                if let (true, false, Some(m)) = (at_start, picked.contains(o), movable.get(o)) {
+                if let (true, false, Some(m)) = (initial_place, picked.contains(o), movable.get(o))
+                {
                     sliced.insert(o.clone(), m.0.clone());
                 }
             }
@@ -276,23 +278,9 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
     out
 }
 
-fn state_placed(walk: &mut EpisodeScene, t: usize, id: &str) -> Option<bool> {
-    walk.at(t).placed(id).map(|p| matches!(p, Placed::Initial))
-}
-
 /// Corners of a box (centre, half extents, yaw) in camera coordinates.
 fn camera_corners(cam: &Camera, c: [f64; 3], h: [f64; 3], yaw: f64) -> [[f64; 3]; 8] {
-    let mut out = [[0.0; 3]; 8];
-    for (i, p) in out.iter_mut().enumerate() {
-        let l = [
-            if i & 1 != 0 { h[0] } else { -h[0] },
-            if i & 2 != 0 { h[1] } else { -h[1] },
-            if i & 4 != 0 { h[2] } else { -h[2] },
-        ];
-        let w = to_world(l, yaw);
-        *p = cam.to_camera([c[0] + w[0], c[1] + w[1], c[2] + w[2]]);
-    }
-    out
+    crate::scene::box_corners(c, h, yaw).map(|p| cam.to_camera(p))
 }
 
 /// Near plane of the projection, metres.
@@ -905,23 +893,21 @@ mod tests {
         }
     }
 
-    #[test]
-    fn the_multi_view_fit_recovers_a_known_box() {
-        // A 0.6 x 0.4 x 0.3 box whose centre is 0.2 m above and 0.1 m east
-        // of its id position, seen from three sides; the prior is wrong by
-        // a third in every size and 10 cm in every offset.
+    /// Fits a box with centre `off` from the anchor (1, 0.5, 2) and half
+    /// extents `half` from its views by `cams` (the first view's left half
+    /// hidden when `occluded`), from a prior wrong by a third in every size
+    /// and 10 cm in every offset; asserts the fit within `tol` metres.
+    fn recovers(off: [f64; 3], half: [f64; 3], cams: &[Camera], occluded: bool, tol: f64) {
         let anchor = [1.0, 0.5, 2.0];
-        let (off, half) = ([0.1, 0.2, 0.0], [0.3, 0.2, 0.15]);
         let c = [anchor[0] + off[0], anchor[1] + off[1], anchor[2] + off[2]];
-        let cams = [
-            Camera::new(1.0, 0.9, 0.5, 0.0, 30.0),
-            Camera::new(-0.5, 0.9, 2.0, 90.0, 15.0),
-            Camera::new(2.75, 0.9, 2.25, 270.0, 30.0),
-        ];
-        let views: Vec<(View, u32)> = cams
+        let mut views: Vec<(View, u32)> = cams
             .iter()
             .map(|&cam| (view_of(cam, c, half, anchor), 1))
             .collect();
+        if occluded {
+            let b = &mut views[0].0.bbox;
+            b[0] = (b[0] + b[2]) / 2;
+        }
         let p = Problem {
             views: &views,
             prior: ([0.0, 0.1, 0.1], [0.4, 0.27, 0.1]),
@@ -930,41 +916,34 @@ mod tests {
         };
         let (o, h) = p.solve();
         for k in 0..3 {
-            assert!((o[k] - off[k]).abs() < 0.03, "offset {o:?}");
-            assert!((h[k] - half[k]).abs() < 0.03, "half {h:?}");
+            assert!((o[k] - off[k]).abs() < tol, "offset {o:?}");
+            assert!((h[k] - half[k]).abs() < tol, "half {h:?}");
         }
+    }
+
+    #[test]
+    fn the_multi_view_fit_recovers_a_known_box() {
+        // A 0.6 x 0.4 x 0.3 box whose centre is 0.2 m above and 0.1 m east
+        // of its id position, seen from three sides.
+        let cams = [
+            Camera::new(1.0, 0.9, 0.5, 0.0, 30.0),
+            Camera::new(-0.5, 0.9, 2.0, 90.0, 15.0),
+            Camera::new(2.75, 0.9, 2.25, 270.0, 30.0),
+        ];
+        recovers([0.1, 0.2, 0.0], [0.3, 0.2, 0.15], &cams, false, 0.03);
     }
 
     #[test]
     fn an_occluded_edge_does_not_drag_the_fit() {
         // The same box, but in one of four views an occluder hides its
         // left half: the robust loss keeps the fit on the other views.
-        let anchor = [1.0, 0.5, 2.0];
-        let (off, half) = ([0.0, 0.2, 0.0], [0.3, 0.2, 0.15]);
-        let c = [anchor[0] + off[0], anchor[1] + off[1], anchor[2] + off[2]];
         let cams = [
             Camera::new(1.0, 0.9, 0.5, 0.0, 30.0),
             Camera::new(0.75, 0.9, 0.75, 0.0, 30.0),
             Camera::new(-0.5, 0.9, 2.0, 90.0, 15.0),
             Camera::new(2.75, 0.9, 2.25, 270.0, 30.0),
         ];
-        let mut views: Vec<(View, u32)> = cams
-            .iter()
-            .map(|&cam| (view_of(cam, c, half, anchor), 1))
-            .collect();
-        let b = &mut views[0].0.bbox;
-        b[0] = (b[0] + b[2]) / 2;
-        let p = Problem {
-            views: &views,
-            prior: ([0.0, 0.1, 0.1], [0.4, 0.27, 0.1]),
-            free: None,
-            loose_height: false,
-        };
-        let (o, h) = p.solve();
-        for k in 0..3 {
-            assert!((o[k] - off[k]).abs() < 0.04, "offset {o:?}");
-            assert!((h[k] - half[k]).abs() < 0.04, "half {h:?}");
-        }
+        recovers([0.0, 0.2, 0.0], [0.3, 0.2, 0.15], &cams, true, 0.04);
     }
 
     #[test]

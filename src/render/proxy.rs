@@ -4,7 +4,7 @@
 
 use super::{Frame, Renderer, SIZE};
 use crate::geometry::Camera;
-use crate::scene::{Kind, Scene, SceneObject};
+use crate::scene::{box_corners, Kind, Scene};
 
 /// Near clipping distance in metres.
 const NEAR: f64 = 0.05;
@@ -23,22 +23,6 @@ const FACES: [([usize; 4], usize, f64); 6] = [
     ([0, 1, 3, 2], 2, -1.0),
     ([4, 5, 7, 6], 2, 1.0),
 ];
-
-fn corners(o: &SceneObject) -> [[f64; 3]; 8] {
-    let (s, c) = o.yaw_deg.to_radians().sin_cos();
-    let mut out = [[0.0; 3]; 8];
-    for (i, p) in out.iter_mut().enumerate() {
-        let lx = if i & 1 != 0 { o.half[0] } else { -o.half[0] };
-        let ly = if i & 2 != 0 { o.half[1] } else { -o.half[1] };
-        let lz = if i & 4 != 0 { o.half[2] } else { -o.half[2] };
-        *p = [
-            o.center[0] + lx * c + lz * s,
-            o.center[1] + ly,
-            o.center[2] - lx * s + lz * c,
-        ];
-    }
-    out
-}
 
 /// A colour per class (stable across runs: FNV-1a of the name).
 pub fn class_color(class: &str) -> [u8; 3] {
@@ -217,7 +201,7 @@ impl Renderer for ProxyRenderer {
             if o.hidden {
                 continue;
             }
-            let world = corners(o);
+            let world = box_corners(o.center, o.half, o.yaw_deg);
             let cc: Vec<[f64; 3]> = world.iter().map(|p| cam.to_camera(*p)).collect();
             if cc.iter().all(|c| c[2] < NEAR) {
                 continue;
@@ -291,6 +275,7 @@ impl Renderer for ProxyRenderer {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::scene::SceneObject;
 
     fn cube(center: [f64; 3], half: f64) -> SceneObject {
         SceneObject {

@@ -61,6 +61,26 @@ pub struct Scene {
     pub atlas: Option<std::sync::Arc<atlas::PlanAtlas>>,
 }
 
+/// The eight corners (world metres) of a box with centre `center`, half
+/// extents `half` along its own axes and yaw `yaw_deg` about +y; corner
+/// bit 0 is +x, bit 1 +y, bit 2 +z. The renderer draws these, and the atlas
+/// fit projects the same ones.
+pub fn box_corners(center: [f64; 3], half: [f64; 3], yaw_deg: f64) -> [[f64; 3]; 8] {
+    let (s, c) = yaw_deg.to_radians().sin_cos();
+    let mut out = [[0.0; 3]; 8];
+    for (i, p) in out.iter_mut().enumerate() {
+        let lx = if i & 1 != 0 { half[0] } else { -half[0] };
+        let ly = if i & 2 != 0 { half[1] } else { -half[1] };
+        let lz = if i & 4 != 0 { half[2] } else { -half[2] };
+        *p = [
+            center[0] + lx * c + lz * s,
+            center[1] + ly,
+            center[2] - lx * s + lz * c,
+        ];
+    }
+    out
+}
+
 /// The class of an object id: the type, or for basins and slices the last
 /// field without its `_n` suffix (`Sink|..|SinkBasin` -> `SinkBasin`,
 /// `Apple|..|AppleSliced_1` -> `AppleSliced`).
