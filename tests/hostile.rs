@@ -1024,15 +1024,7 @@ fn file_outputs_never_replace_a_users_files() {
     // show --out into a table folder.
     let shard = common::shards(&out.join("steps"))[0].clone();
     let before = std::fs::read(&shard).unwrap();
-    let (code, _, err) = run(&[
-        "show",
-        "--task-id",
-        "trial_T20190909_002950_338362",
-        "--t",
-        "3",
-        "--out",
-        shard.to_str().unwrap(),
-    ]);
+    let (code, _, err) = common::show("trial_T20190909_002950_338362", 3, &shard);
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("table folder"), "{err}");
     assert_eq!(std::fs::read(&shard).unwrap(), before);
@@ -1040,13 +1032,16 @@ fn file_outputs_never_replace_a_users_files() {
     let r = tmp.path().join("r.jsonl");
     assert_eq!(run(&["rollouts", "--out", r.to_str().unwrap()]).0, 0);
     std::fs::write(out.join("metrics.md"), "my notes").unwrap();
-    let (code, _, err) = run(&[
-        "eval",
-        "--rollouts",
-        r.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let eval = || {
+        run(&[
+            "eval",
+            "--rollouts",
+            r.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+    };
+    let (code, _, err) = eval();
     assert_eq!(code, 1, "{err}");
     assert!(
         err.contains("metrics.md") && err.contains("not written by alfred-prep"),
@@ -1055,40 +1050,12 @@ fn file_outputs_never_replace_a_users_files() {
     assert_eq!(std::fs::read(out.join("metrics.md")).unwrap(), b"my notes");
     // Its own files it replaces.
     std::fs::remove_file(out.join("metrics.md")).unwrap();
-    assert_eq!(
-        run(&[
-            "eval",
-            "--rollouts",
-            r.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap()
-        ])
-        .0,
-        0
-    );
-    assert_eq!(
-        run(&[
-            "eval",
-            "--rollouts",
-            r.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap()
-        ])
-        .0,
-        0
-    );
+    assert_eq!(eval().0, 0);
+    assert_eq!(eval().0, 0);
     // Another stage's file is not a single-file output's to replace.
     let md = out.join("metrics.md");
     let before = std::fs::read(&md).unwrap();
-    let (code, _, err) = run(&[
-        "show",
-        "--task-id",
-        "trial_T20190909_002950_338362",
-        "--t",
-        "3",
-        "--out",
-        md.to_str().unwrap(),
-    ]);
+    let (code, _, err) = common::show("trial_T20190909_002950_338362", 3, &md);
     assert_eq!(code, 1, "{err}");
     assert!(err.contains("another alfred-prep output"), "{err}");
     assert_eq!(std::fs::read(&md).unwrap(), before);

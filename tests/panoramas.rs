@@ -313,15 +313,7 @@ fn examples_join_steps_subgoals_and_tokens_in_one_table() {
 fn golden_show_picture() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("show.png");
-    let (code, _, err) = run(&[
-        "show",
-        "--task-id",
-        "trial_T20190909_002950_338362",
-        "--t",
-        "3",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let (code, _, err) = show("trial_T20190909_002950_338362", 3, &out);
     assert_eq!(code, 0, "{err}");
     let got = std::fs::read(&out).unwrap();
     let golden = root().join("tests/golden/show.png");
@@ -344,15 +336,7 @@ fn golden_show_picture() {
         err.contains("no episode with a plan and task_id trial_nope"),
         "{err}"
     );
-    let (code, _, err) = run(&[
-        "show",
-        "--task-id",
-        "trial_T20190909_002950_338362",
-        "--t",
-        "999",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let (code, _, err) = show("trial_T20190909_002950_338362", 999, &out);
     assert_eq!(code, 1);
     assert!(err.contains("t = 999"), "{err}");
 }

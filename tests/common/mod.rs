@@ -8,6 +8,19 @@ use std::process::Command;
 use arrow::array::RecordBatch;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 
+/// `alfred-prep show --task-id ID --t T --out OUT` on the fixture.
+pub fn show(task_id: &str, t: usize, out: &Path) -> (i32, String, String) {
+    run(&[
+        "show",
+        "--task-id",
+        task_id,
+        "--t",
+        &t.to_string(),
+        "--out",
+        out.to_str().unwrap(),
+    ])
+}
+
 /// The repository root.
 pub fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
