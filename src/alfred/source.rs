@@ -354,11 +354,40 @@ pub fn read_episode_full(r: &EpisodeRef, cap: u64) -> Result<Parsed, Rejection> 
 /// Maps `f` over `items` in parallel on `jobs` threads and hands the results
 /// to `sink` in input order, a bounded batch at a time, so memory stays
 /// bounded and the output order never depends on the thread count.
-pub fn ordered_map<T, R, F, S, E>(items: &[T], jobs: usize, f: F, mut sink: S) -> Result<(), E>
+pub fn ordered_map<T, R, F, S, E>(items: &[T], jobs: usize, f: F, sink: S) -> Result<(), E>
 where
     T: Sync,
     R: Send,
     F: Fn(&T) -> R + Sync + Send,
+    S: FnMut(R) -> Result<(), E>,
+    E: Send,
+{
+    ordered_map_joined(items, jobs, 64, f, |_| (), |_, r, ()| r, sink)
+}
+
+/// [`ordered_map`] with a sequential step in the middle: `first` runs in
+/// parallel, then `join` sees each result in input order on one thread (a
+/// merge join against a stream read in the same order: it may keep a
+/// cursor), then `then` finishes each item in parallel with its first
+/// result and what `join` gave it. One batch of items is in flight at a time, so what `join`
+/// hands out is bounded by the batch, not by the input.
+pub fn ordered_map_joined<T, A, B, R, F, G, H, S, E>(
+    items: &[T],
+    jobs: usize,
+    per_job: usize,
+    first: F,
+    mut join: G,
+    then: H,
+    mut sink: S,
+) -> Result<(), E>
+where
+    T: Sync,
+    A: Send,
+    B: Send,
+    R: Send,
+    F: Fn(&T) -> A + Sync + Send,
+    G: FnMut(&A) -> B + Send,
+    H: Fn(&T, A, B) -> R + Sync + Send,
     S: FnMut(R) -> Result<(), E>,
     E: Send,
 {
@@ -368,14 +397,28 @@ where
         .num_threads(jobs)
         .build()
         .expect("a rayon pool");
-    let batch = 64 * jobs;
+    let batch = per_job.max(1) * jobs;
     let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<R>>(2);
     std::thread::scope(|scope| {
-        let f = &f;
+        let (first, then) = (&first, &then);
         let pool = &pool;
         scope.spawn(move || {
             for chunk in items.chunks(batch) {
-                let results: Vec<R> = pool.install(|| chunk.par_iter().map(f).collect());
+                let a: Vec<A> = pool.install(|| chunk.par_iter().map(first).collect());
+                let joined: Vec<(&T, A, B)> = chunk
+                    .iter()
+                    .zip(a)
+                    .map(|(t, a)| {
+                        let b = join(&a);
+                        (t, a, b)
+                    })
+                    .collect();
+                let results: Vec<R> = pool.install(|| {
+                    joined
+                        .into_par_iter()
+                        .map(|(t, a, b)| then(t, a, b))
+                        .collect()
+                });
                 if tx.send(results).is_err() {
                     return;
                 }

@@ -44,7 +44,7 @@ pub struct EpisodeLabels {
 pub fn episode_labels(
     split: &str,
     ep: &Episode,
-    panoramas: Option<&tokens::PanoramaIndex>,
+    panoramas: Option<&tokens::EpisodePanoramas>,
 ) -> Result<EpisodeLabels, IoError> {
     let (poses, final_pose) = replay(ep);
     let goals = goal_poses(ep, &poses, final_pose);
@@ -125,7 +125,7 @@ pub fn episode_labels(
                     if !ep.subgoals[a.high_idx].is_nav() {
                         return Vec::new();
                     }
-                    idx.tokens(&ep.task_id, t as i32).unwrap_or_else(|| {
+                    idx.tokens(t as i32).unwrap_or_else(|| {
                         missing_panoramas += 1;
                         Vec::new()
                     })

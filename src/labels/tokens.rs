@@ -82,23 +82,103 @@ struct CompactDet {
     bbox: [i16; 4],
 }
 
-/// Every detection of a `panoramas` folder, by (task_id, t).
+/// Every detection of one episode in a `panoramas` table, by step.
 #[derive(Debug, Default)]
-pub struct PanoramaIndex {
+pub struct EpisodePanoramas {
     classes: Vec<String>,
-    by_step: HashMap<String, HashMap<i32, Vec<CompactDet>>>,
+    by_step: HashMap<i32, Vec<CompactDet>>,
 }
 
-impl PanoramaIndex {
-    /// Reads every shard of `dir` (the `OUT/panoramas` folder).
-    pub fn load(dir: &Path) -> Result<PanoramaIndex, IoError> {
-        Self::load_shard(dir, None)
+impl EpisodePanoramas {
+    /// The tokens of step `t`, in view order then detection order, or
+    /// `None` when the table has no panorama for it.
+    pub fn tokens(&self, t: i32) -> Option<Vec<Token>> {
+        let dets = self.by_step.get(&t)?;
+        Some(
+            dets.iter()
+                .map(|d| {
+                    let det = Detection {
+                        object_id: String::new(),
+                        class: self.classes[d.class as usize].clone(),
+                        x1: d.bbox[0],
+                        y1: d.bbox[1],
+                        x2: d.bbox[2],
+                        y2: d.bbox[3],
+                        pixels: 0,
+                        score: 1.0,
+                    };
+                    token(&det, d.view as u8, d.horizon as i32)
+                })
+                .collect(),
+        )
+    }
+}
+
+/// Where one episode's rows lie: a run of consecutive rows of one file.
+#[derive(Debug, Clone, Copy)]
+struct Span {
+    file: u32,
+    start: u64,
+    rows: u64,
+}
+
+/// The open reader: a file read from row `next` on, with the rows of the
+/// current batch from `offset` on not yet consumed.
+struct Cursor {
+    file: usize,
+    reader: parquet::arrow::arrow_reader::ParquetRecordBatchReader,
+    batch: Option<arrow::array::RecordBatch>,
+    offset: usize,
+    /// File row of `batch`'s row `offset` (of the reader's next batch when
+    /// `batch` is `None`).
+    next: u64,
+}
+
+/// A `panoramas` folder read as a stream for a merge join: `labels`
+/// asks for episodes in path order, the table holds them in path order,
+/// so a cursor walks the files once and memory holds one episode's
+/// detections, one decoded batch and, per episode of the table, where its
+/// rows start (about 60 bytes an episode, never a view). An episode asked
+/// for out of order (another order of the same episodes) still reads: the
+/// cursor reopens at that episode's row group.
+pub struct PanoramaTable {
+    files: Vec<std::path::PathBuf>,
+    metas: Vec<parquet::arrow::arrow_reader::ArrowReaderMetadata>,
+    /// Leaf columns read: task_id, t, view, horizon and the detections'
+    /// class and box.
+    masks: Vec<parquet::arrow::ProjectionMask>,
+    episodes: HashMap<String, Span>,
+    cursor: Option<Cursor>,
+}
+
+fn not_panoramas(path: &Path, what: &str) -> IoError {
+    IoError::Other {
+        path: path.into(),
+        message: format!(
+            "not a panoramas table ({what}): --panoramas takes the folder `alfred-prep \
+             panoramas` writes, usually OUT/panoramas"
+        ),
+    }
+}
+
+/// Decoded rows per batch while streaming.
+const BATCH_ROWS: usize = 4096;
+
+impl PanoramaTable {
+    /// Opens every shard of `dir` (the `OUT/panoramas` folder).
+    pub fn open(dir: &Path) -> Result<PanoramaTable, IoError> {
+        Self::open_shard(dir, None)
     }
 
-    /// Reads `dir`; with a shard, only that shard's files when there are any
-    /// (the other shards' files may be replaced while this one reads).
-    pub fn load_shard(dir: &Path, shard: Option<Shard>) -> Result<PanoramaIndex, IoError> {
-        use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+    /// Opens `dir`; with a shard, only that shard's files when there are
+    /// any (the other shards' files may be replaced while this one reads).
+    /// Reads the `task_id` column once to find where each episode's rows
+    /// are.
+    pub fn open_shard(dir: &Path, shard: Option<Shard>) -> Result<PanoramaTable, IoError> {
+        use parquet::arrow::arrow_reader::{
+            ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReaderBuilder,
+        };
+        use parquet::arrow::ProjectionMask;
         let mut files: Vec<_> = std::fs::read_dir(dir)
             .map_err(|e| IoError::file(dir, e))?
             .filter_map(|e| e.ok().map(|e| e.path()))
@@ -123,117 +203,265 @@ impl PanoramaIndex {
                     .into(),
             });
         }
-        let mut idx = PanoramaIndex::default();
-        let mut class_ids: HashMap<String, u32> = HashMap::new();
-        for path in files {
-            let f = std::fs::File::open(&path).map_err(|e| IoError::file(&path, e))?;
-            let reader = ParquetRecordBatchReaderBuilder::try_new(f)
-                .and_then(|b| b.build())
-                .map_err(|e| IoError::parquet(&path, e))?;
+        let mut table = PanoramaTable {
+            files: Vec::new(),
+            metas: Vec::new(),
+            masks: Vec::new(),
+            episodes: HashMap::new(),
+            cursor: None,
+        };
+        for (fi, path) in files.iter().enumerate() {
+            let f = std::fs::File::open(path).map_err(|e| IoError::file(path, e))?;
+            let meta = ArrowReaderMetadata::load(&f, ArrowReaderOptions::new())
+                .map_err(|e| IoError::parquet(path, e))?;
+            let descr = meta.metadata().file_metadata().schema_descr_ptr();
+            let leaf = |want: &[&str]| {
+                descr
+                    .columns()
+                    .iter()
+                    .position(|c| {
+                        let parts = c.path().parts();
+                        parts.first().map(String::as_str) == Some(want[0])
+                            && parts.last().map(String::as_str) == Some(want[1])
+                    })
+                    .ok_or_else(|| {
+                        if want[0] == "detections" {
+                            IoError::Other {
+                                path: path.clone(),
+                                message: "detections lack class or box columns".into(),
+                            }
+                        } else {
+                            not_panoramas(path, &format!("no column {}", want[0]))
+                        }
+                    })
+            };
+            let task = leaf(&["task_id", "task_id"])?;
+            let mut leaves = vec![task];
+            for n in ["t", "view", "horizon"] {
+                leaves.push(leaf(&[n, n])?);
+            }
+            if descr
+                .columns()
+                .iter()
+                .all(|c| c.path().parts()[0] != "detections")
+            {
+                return Err(not_panoramas(path, "no column detections"));
+            }
+            for n in ["class", "x1", "y1", "x2", "y2"] {
+                leaves.push(leaf(&["detections", n])?);
+            }
+            // Where each episode's rows are: the task_id column alone.
+            let reader = ParquetRecordBatchReaderBuilder::new_with_metadata(
+                f.try_clone().map_err(|e| IoError::file(path, e))?,
+                meta.clone(),
+            )
+            .with_projection(ProjectionMask::leaves(&descr, [task]))
+            .with_batch_size(8192)
+            .build()
+            .map_err(|e| IoError::parquet(path, e))?;
+            let mut row = 0u64;
+            let mut last: Option<String> = None;
             for batch in reader {
-                let batch = batch.map_err(|e| IoError::parquet(&path, e.into()))?;
-                let col = |n: &str| {
-                    batch
-                        .column_by_name(n)
-                        .cloned()
-                        .ok_or_else(|| IoError::Other {
-                            path: path.clone(),
-                            message: format!(
-                                "not a panoramas table (no column {n}): --panoramas takes the \
-                                 folder `alfred-prep panoramas` writes, usually OUT/panoramas"
-                            ),
-                        })
+                let batch = batch.map_err(|e| IoError::parquet(path, e.into()))?;
+                let col = batch.column(0);
+                let Some(ids) = col.as_string_opt::<i32>() else {
+                    return Err(not_panoramas(path, "task_id is not a string column"));
                 };
-                let (task, t, view, hor, dets) = (
-                    col("task_id")?,
-                    col("t")?,
-                    col("view")?,
-                    col("horizon")?,
-                    col("detections")?,
-                );
-                let (task, t, view, hor) = (
-                    task.as_string::<i32>(),
-                    t.as_primitive::<Int32Type>(),
-                    view.as_primitive::<Int8Type>(),
-                    hor.as_primitive::<Int32Type>(),
-                );
-                let dets = dets.as_list::<i32>();
-                for row in 0..batch.num_rows() {
-                    let d = dets.value(row);
-                    let d = d.as_struct();
-                    let cls = d
-                        .column_by_name("class")
-                        .map(|c| c.as_string::<i32>().clone());
-                    let bx: Vec<_> = ["x1", "y1", "x2", "y2"]
-                        .iter()
-                        .filter_map(|n| {
-                            d.column_by_name(n)
-                                .map(|c| c.as_primitive::<Int16Type>().clone())
-                        })
-                        .collect();
-                    let (Some(cls), 4) = (cls, bx.len()) else {
-                        return Err(IoError::Other {
-                            path: path.clone(),
-                            message: "detections lack class or box columns".into(),
-                        });
-                    };
-                    let entry = idx
-                        .by_step
-                        .entry(task.value(row).to_string())
-                        .or_default()
-                        .entry(t.value(row))
-                        .or_default();
-                    for k in 0..d.len() {
-                        let name = cls.value(k);
-                        let next = class_ids.len() as u32;
-                        let c = *class_ids.entry(name.to_string()).or_insert_with(|| {
-                            idx.classes.push(name.to_string());
-                            next
-                        });
-                        entry.push(CompactDet {
-                            class: c,
-                            view: view.value(row),
-                            horizon: hor.value(row) as i8,
-                            bbox: [
-                                bx[0].value(k),
-                                bx[1].value(k),
-                                bx[2].value(k),
-                                bx[3].value(k),
-                            ],
-                        });
+                for k in 0..ids.len() {
+                    let id = ids.value(k);
+                    if last.as_deref() == Some(id) {
+                        table.episodes.get_mut(id).expect("an open span").rows += 1;
+                    } else {
+                        if table.episodes.contains_key(id) {
+                            return Err(IoError::Other {
+                                path: path.clone(),
+                                message: format!(
+                                    "the rows of episode {id} are not together (or the folder \
+                                     holds it twice): not a panoramas table as `alfred-prep \
+                                     panoramas` writes it"
+                                ),
+                            });
+                        }
+                        table.episodes.insert(
+                            id.to_string(),
+                            Span {
+                                file: fi as u32,
+                                start: row,
+                                rows: 1,
+                            },
+                        );
+                        last = Some(id.to_string());
                     }
+                    row += 1;
                 }
             }
+            table.files.push(path.clone());
+            table.metas.push(meta);
+            table.masks.push(ProjectionMask::leaves(&descr, leaves));
         }
-        Ok(idx)
+        Ok(table)
     }
 
-    /// The tokens of a step, in view order then detection order, or `None`
-    /// when the folder has no panorama for it.
-    pub fn tokens(&self, task_id: &str, t: i32) -> Option<Vec<Token>> {
-        let dets = self.by_step.get(task_id)?.get(&t)?;
-        Some(
-            dets.iter()
-                .map(|d| {
-                    let det = Detection {
-                        object_id: String::new(),
-                        class: self.classes[d.class as usize].clone(),
-                        x1: d.bbox[0],
-                        y1: d.bbox[1],
-                        x2: d.bbox[2],
-                        y2: d.bbox[3],
-                        pixels: 0,
-                        score: 1.0,
-                    };
-                    token(&det, d.view as u8, d.horizon as i32)
-                })
-                .collect(),
-        )
-    }
-
-    /// Whether the folder has any panorama of this episode.
+    /// Whether the table has any panorama of this episode.
     pub fn has_episode(&self, task_id: &str) -> bool {
-        self.by_step.contains_key(task_id)
+        self.episodes.contains_key(task_id)
+    }
+
+    /// Puts the cursor on row `row` of file `file`: reading on when it is
+    /// at or before it in the same row group or the next, else reopening
+    /// at `row`'s row group.
+    fn seek(&mut self, file: usize, row: u64) -> Result<(), IoError> {
+        use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+        let path = &self.files[file];
+        let groups = self.metas[file].metadata().row_groups();
+        let group_of = |r: u64| {
+            let mut start = 0u64;
+            for (g, rg) in groups.iter().enumerate() {
+                let n = rg.num_rows() as u64;
+                if r < start + n {
+                    return (g, start);
+                }
+                start += n;
+            }
+            (groups.len(), start)
+        };
+        let reuse = self.cursor.as_ref().is_some_and(|c| {
+            c.file == file && c.next <= row && group_of(row).0 <= group_of(c.next).0 + 1
+        });
+        if !reuse {
+            let (g, start) = group_of(row);
+            let f = std::fs::File::open(path).map_err(|e| IoError::file(path, e))?;
+            let reader =
+                ParquetRecordBatchReaderBuilder::new_with_metadata(f, self.metas[file].clone())
+                    .with_projection(self.masks[file].clone())
+                    .with_row_groups((g..groups.len()).collect())
+                    .with_batch_size(BATCH_ROWS)
+                    .build()
+                    .map_err(|e| IoError::parquet(path, e))?;
+            self.cursor = Some(Cursor {
+                file,
+                reader,
+                batch: None,
+                offset: 0,
+                next: start,
+            });
+        }
+        let c = self.cursor.as_mut().expect("an open cursor");
+        while c.next < row {
+            if c.batch.is_none() {
+                c.batch = match c.reader.next() {
+                    Some(b) => Some(b.map_err(|e| IoError::parquet(path, e.into()))?),
+                    None => return Err(not_panoramas(path, "fewer rows than its task_id column")),
+                };
+                c.offset = 0;
+            }
+            let left = c.batch.as_ref().expect("a batch").num_rows() - c.offset;
+            let skip = left.min((row - c.next) as usize);
+            c.offset += skip;
+            c.next += skip as u64;
+            if c.offset == c.batch.as_ref().expect("a batch").num_rows() {
+                c.batch = None;
+            }
+        }
+        Ok(())
+    }
+
+    /// One episode's detections, or `None` when the table has no view of
+    /// it. Cheapest when asked in the table's own order.
+    pub fn episode(&mut self, task_id: &str) -> Result<Option<EpisodePanoramas>, IoError> {
+        let Some(span) = self.episodes.get(task_id).copied() else {
+            return Ok(None);
+        };
+        let file = span.file as usize;
+        self.seek(file, span.start)?;
+        let path = self.files[file].clone();
+        let c = self.cursor.as_mut().expect("an open cursor");
+        let mut ep = EpisodePanoramas::default();
+        let mut class_ids: HashMap<String, u32> = HashMap::new();
+        let mut left = span.rows;
+        while left > 0 {
+            if c.batch.is_none() {
+                c.batch = match c.reader.next() {
+                    Some(b) => Some(b.map_err(|e| IoError::parquet(&path, e.into()))?),
+                    None => return Err(not_panoramas(&path, "fewer rows than its task_id column")),
+                };
+                c.offset = 0;
+            }
+            let batch = c.batch.as_ref().expect("a batch");
+            let n = (batch.num_rows() - c.offset).min(left as usize);
+            let bad = |what: &str| not_panoramas(&path, what);
+            let col = |n: &str| {
+                batch
+                    .column_by_name(n)
+                    .ok_or_else(|| bad(&format!("no column {n}")))
+            };
+            let t = col("t")?
+                .as_primitive_opt::<Int32Type>()
+                .ok_or_else(|| bad("t is not int32"))?;
+            let view = col("view")?
+                .as_primitive_opt::<Int8Type>()
+                .ok_or_else(|| bad("view is not int8"))?;
+            let hor = col("horizon")?
+                .as_primitive_opt::<Int32Type>()
+                .ok_or_else(|| bad("horizon is not int32"))?;
+            let dets = col("detections")?
+                .as_list_opt::<i32>()
+                .ok_or_else(|| bad("detections is not a list"))?;
+            let items = dets
+                .values()
+                .as_struct_opt()
+                .ok_or_else(|| bad("detections"))?;
+            let field = |n: &str| items.column_by_name(n);
+            let lacks = || IoError::Other {
+                path: path.clone(),
+                message: "detections lack class or box columns".into(),
+            };
+            let cls = field("class")
+                .and_then(|c| c.as_string_opt::<i32>())
+                .ok_or_else(lacks)?;
+            let mut bx = Vec::with_capacity(4);
+            for n in ["x1", "y1", "x2", "y2"] {
+                bx.push(
+                    field(n)
+                        .and_then(|c| c.as_primitive_opt::<Int16Type>())
+                        .ok_or_else(lacks)?,
+                );
+            }
+            let offsets = dets.value_offsets();
+            for row in c.offset..c.offset + n {
+                let entry = ep.by_step.entry(t.value(row)).or_default();
+                for k in offsets[row] as usize..offsets[row + 1] as usize {
+                    let name = cls.value(k);
+                    let class = match class_ids.get(name) {
+                        Some(&c) => c,
+                        None => {
+                            let c = ep.classes.len() as u32;
+                            ep.classes.push(name.to_string());
+                            class_ids.insert(name.to_string(), c);
+                            c
+                        }
+                    };
+                    entry.push(CompactDet {
+                        class,
+                        view: view.value(row),
+                        horizon: hor.value(row) as i8,
+                        bbox: [
+                            bx[0].value(k),
+                            bx[1].value(k),
+                            bx[2].value(k),
+                            bx[3].value(k),
+                        ],
+                    });
+                }
+            }
+            c.offset += n;
+            c.next += n as u64;
+            left -= n as u64;
+            if c.offset == batch.num_rows() {
+                c.batch = None;
+            }
+        }
+        Ok(Some(ep))
     }
 }
 

@@ -10,7 +10,7 @@ use std::time::Instant;
 
 use serde_json::{json, Value};
 
-use crate::alfred::source::{list_episodes, ordered_map, EpisodeRef};
+use crate::alfred::source::{list_episodes, ordered_map_joined, EpisodeRef};
 use crate::alfred::task::TaskFilter;
 use crate::alfred::traj::{Parsed, Rejection};
 use crate::io::manifest;
@@ -142,6 +142,9 @@ pub struct Episodes<'a> {
     /// Print each rejection on stderr as it is recorded (a stage that goes
     /// over the same episodes again says them once).
     pub print: bool,
+    /// Episodes a thread works on between two hand-overs to the sink: what
+    /// is in flight is about three batches of results.
+    pub batch_per_job: usize,
 }
 
 impl<'a> Episodes<'a> {
@@ -160,6 +163,7 @@ impl<'a> Episodes<'a> {
             keep,
             cap,
             print: true,
+            batch_per_job: 64,
         }
     }
 
@@ -178,41 +182,78 @@ impl<'a> Episodes<'a> {
         ctx: &StageCtx,
         report: &mut RunReport,
         work: impl Fn(&EpisodeRef) -> Read<W> + Sync + Send,
+        sink: impl FnMut(Claimed<'_, W>, &mut RunReport) -> Result<(), StageError>,
+    ) -> Result<&'e [EpisodeRef], StageError> {
+        self.drive_joined(
+            all,
+            ctx,
+            report,
+            |r| work(r),
+            |_| (),
+            |_, read, ()| read,
+            sink,
+        )
+    }
+
+    /// [`Episodes::drive`] with the work in two parallel halves and a
+    /// sequential `join` between them that sees the first half's results in
+    /// path order (a merge join against another table written in path
+    /// order, such as `--panoramas`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn drive_joined<'e, A: Send, B: Send, W: Send>(
+        &self,
+        all: &'e [EpisodeRef],
+        ctx: &StageCtx,
+        report: &mut RunReport,
+        first: impl Fn(&EpisodeRef) -> A + Sync + Send,
+        join: impl FnMut(&A) -> B + Send,
+        then: impl Fn(&EpisodeRef, A, B) -> Read<W> + Sync + Send,
         mut sink: impl FnMut(Claimed<'_, W>, &mut RunReport) -> Result<(), StageError>,
     ) -> Result<&'e [EpisodeRef], StageError> {
         let keep = self.keep;
-        let (range, mut first) =
+        let (range, mut first_claim) =
             shard::select(all, ctx.shard, ctx.jobs, self.cap, &move |p| keep.keeps(p));
         let refs = &all[range];
         let pb = crate::pipeline::progress::bar(refs.len() as u64, self.name, ctx.progress);
         let mut index = 0usize;
-        ordered_map(refs, ctx.jobs, &work, |read| -> Result<(), StageError> {
-            let episode = &refs[index];
-            index += 1;
-            report.read += 1;
-            pb.inc(1);
-            let duplicate = read.task_id.as_deref().and_then(|id| first.claim(id).err());
-            let (rejection, work) = match duplicate {
-                Some(e) => (Some(e), None),
-                None => (read.rejection, Some(read.work)),
-            };
-            if let Some(e) = &rejection {
-                report.record(&episode.path, e, |line| {
-                    if self.print {
-                        pb.suspend(|| eprintln!("{line}"))
-                    }
-                });
-            }
-            sink(
-                Claimed {
-                    episode,
-                    task_id: read.task_id,
-                    rejection,
-                    work,
-                },
-                report,
-            )
-        })?;
+        ordered_map_joined(
+            refs,
+            ctx.jobs,
+            self.batch_per_job,
+            first,
+            join,
+            then,
+            |read| -> Result<(), StageError> {
+                let episode = &refs[index];
+                index += 1;
+                report.read += 1;
+                pb.inc(1);
+                let duplicate = read
+                    .task_id
+                    .as_deref()
+                    .and_then(|id| first_claim.claim(id).err());
+                let (rejection, work) = match duplicate {
+                    Some(e) => (Some(e), None),
+                    None => (read.rejection, Some(read.work)),
+                };
+                if let Some(e) = &rejection {
+                    report.record(&episode.path, e, |line| {
+                        if self.print {
+                            pb.suspend(|| eprintln!("{line}"))
+                        }
+                    });
+                }
+                sink(
+                    Claimed {
+                        episode,
+                        task_id: read.task_id,
+                        rejection,
+                        work,
+                    },
+                    report,
+                )
+            },
+        )?;
         pb.finish_and_clear();
         Ok(refs)
     }

@@ -1,23 +1,78 @@
-//! Every episode of a data tree read once: the episodes by task id and
-//! the cells the experts stand on per floor plan (what a navigation unit's
-//! walkable grid adds to `layout.npy`, contract §5). `eval` and `navigate`
-//! both need the whole tree, whatever splits they score.
+//! Every episode of a data tree read once: where each task id's file is
+//! and the cells the experts stand on per floor plan (what a navigation
+//! unit's walkable grid adds to `layout.npy`, contract §5). `eval` and
+//! `navigate` both need the whole tree, whatever splits they score; they
+//! keep what they need of it, not the episodes (a file a rollout names is
+//! read again when it is scored).
 
-use std::collections::{HashMap, HashSet};
+use std::collections::{HashMap, HashSet, VecDeque};
 use std::path::Path;
+use std::sync::Arc;
 
-use crate::alfred::source::{list_episodes, ordered_map, read_episode};
+use crate::alfred::source::{list_episodes, ordered_map, read_episode, EpisodeRef};
 use crate::alfred::traj::{Episode, Parsed};
 use crate::pipeline::StageError;
 use crate::replay::replay;
 
-/// Every episode with a plan in the data tree, by task id, and the cells
-/// the experts stand on per floor plan.
+/// Where every episode with a plan in the data tree is, by task id, and
+/// the cells the experts stand on per floor plan.
 pub struct EpisodeIndex {
-    /// task_id -> (split, episode).
-    pub episodes: HashMap<String, (String, Episode)>,
+    /// task_id -> its file (the first of a task_id wins).
+    pub episodes: HashMap<String, EpisodeRef>,
     /// floor plan -> cells stood on by any expert.
     pub expert_cells: HashMap<String, HashSet<(i32, i32)>>,
+    cap: u64,
+    /// The last episodes read again (rollouts name an episode many times
+    /// in a row).
+    recent: VecDeque<(String, Arc<Episode>)>,
+}
+
+/// Episodes [`EpisodeIndex::episode`] keeps at hand.
+const RECENT: usize = 16;
+
+/// Why an indexed episode could not be read again.
+#[derive(Debug, thiserror::Error)]
+#[error("{}: {detail} (it was a valid episode when this run indexed the tree)", path.display())]
+pub struct Changed {
+    /// The file.
+    pub path: std::path::PathBuf,
+    /// What is wrong now.
+    pub detail: String,
+}
+
+impl EpisodeIndex {
+    /// Whether the tree has an episode with this task id.
+    pub fn contains(&self, task_id: &str) -> bool {
+        self.episodes.contains_key(task_id)
+    }
+
+    /// The split and the episode of a task id (`None` when the tree has
+    /// none), read again from its file; an error when the file no longer
+    /// holds it.
+    pub fn episode(&mut self, task_id: &str) -> Option<Result<(String, Arc<Episode>), Changed>> {
+        let r = self.episodes.get(task_id)?;
+        if let Some((_, ep)) = self.recent.iter().find(|(id, _)| id == task_id) {
+            return Some(Ok((r.split.clone(), Arc::clone(ep))));
+        }
+        let changed = |detail: String| Changed {
+            path: r.path.clone(),
+            detail,
+        };
+        let ep = match read_episode(r, self.cap) {
+            Ok(Parsed::Episode(ep)) if ep.task_id == task_id => Arc::new(*ep),
+            Ok(Parsed::Episode(ep)) => {
+                return Some(Err(changed(format!("now holds task_id {}", ep.task_id))))
+            }
+            Ok(Parsed::NoPlan { .. }) => return Some(Err(changed("now has no plan".into()))),
+            Err(e) => return Some(Err(changed(format!("{}: {}", e.reason.as_str(), e.detail)))),
+        };
+        if self.recent.len() == RECENT {
+            self.recent.pop_front();
+        }
+        self.recent
+            .push_back((task_id.to_string(), Arc::clone(&ep)));
+        Some(Ok((r.split.clone(), ep)))
+    }
 }
 
 /// Reads every episode of `data` (all splits): the first of a task_id wins.
@@ -31,6 +86,7 @@ pub fn index_episodes(
     let pb = crate::pipeline::progress::bar(refs.len() as u64, "episodes", progress);
     let mut episodes = HashMap::new();
     let mut expert_cells: HashMap<String, HashSet<(i32, i32)>> = HashMap::new();
+    let mut at = 0usize;
     ordered_map(
         &refs,
         jobs,
@@ -39,18 +95,17 @@ pub fn index_episodes(
                 let (poses, last) = replay(&ep);
                 let cells: HashSet<(i32, i32)> =
                     poses.iter().chain([&last]).map(|p| (p.gx, p.gz)).collect();
-                Some((r.split.clone(), *ep, cells))
+                Some((ep.task_id, ep.floor_plan, cells))
             }
             _ => None,
         },
         |item| -> Result<(), StageError> {
             pb.inc(1);
-            if let Some((split, ep, cells)) = item {
-                expert_cells
-                    .entry(ep.floor_plan.clone())
-                    .or_default()
-                    .extend(cells);
-                episodes.entry(ep.task_id.clone()).or_insert((split, ep));
+            let r = &refs[at];
+            at += 1;
+            if let Some((task_id, floor_plan, cells)) = item {
+                expert_cells.entry(floor_plan).or_default().extend(cells);
+                episodes.entry(task_id).or_insert_with(|| r.clone());
             }
             Ok(())
         },
@@ -59,5 +114,7 @@ pub fn index_episodes(
     Ok(EpisodeIndex {
         episodes,
         expert_cells,
+        cap,
+        recent: VecDeque::new(),
     })
 }

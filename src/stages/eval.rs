@@ -143,6 +143,16 @@ struct NavJob {
     /// The subgoal and its goal.
     subgoal: usize,
     goal: crate::alfred::traj::GridGoal,
+    /// The expert's pose where the subgoal starts.
+    start: crate::geometry::Pose,
+    /// The expert's path length for the subgoal.
+    expert_pl: u32,
+    /// The expert's pose at the subgoal's goal, when the rollout predicts
+    /// goals.
+    goal_pose: Option<crate::geometry::Pose>,
+    /// The rollout's actions and goal predictions.
+    actions: Vec<crate::geometry::Action>,
+    goal_pred: Vec<Option<[f64; 2]>>,
 }
 
 fn unit_key(r: &Rollout) -> (String, usize, Mode, Option<usize>) {
@@ -205,10 +215,9 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
         Some(p) => crate::nav::read_grid(p, cap)?,
         None => Default::default(),
     };
-    let index = index_episodes(&cfg.data, cap, ctx.jobs, ctx.progress)?;
+    let mut index = index_episodes(&cfg.data, cap, ctx.jobs, ctx.progress)?;
     let mut report = RunReport::default();
     let mut rows: Vec<UnitScore> = Vec::new();
-    let mut records: Vec<Rollout> = Vec::new();
     let mut nav_jobs: Vec<NavJob> = Vec::new();
     let mut sets: Vec<(String, SetAcc)> = Vec::new();
     let mut set_of_row: Vec<usize> = Vec::new();
@@ -262,7 +271,7 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
             }
             for (split, task_id, _) in &lb.entries {
                 report.read += 1;
-                if !index.episodes.contains_key(task_id) && !split.starts_with("tests_") {
+                if !index.contains(task_id) && !split.starts_with("tests_") {
                     reject(
                         &mut report,
                         format!("{}:{split}", file.display()),
@@ -296,7 +305,7 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
                 }
             };
             report.read += 1;
-            let r = match parse_line(&line) {
+            let mut r = match parse_line(&line) {
                 Ok(r) => r,
                 Err(e) => {
                     reject(&mut report, place, "bad_record", e.to_string());
@@ -304,20 +313,29 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
                     continue;
                 }
             };
-            let Some((split, ep)) = index.episodes.get(&r.task_id) else {
-                reject(
-                    &mut report,
-                    place,
-                    "unknown_episode",
-                    format!(
-                        "no episode with task_id {} under {}",
-                        r.task_id,
-                        cfg.data.display()
-                    ),
-                );
-                sets[set_idx].1.rejected += 1;
-                continue;
+            let (split, ep) = match index.episode(&r.task_id) {
+                Some(Ok(found)) => found,
+                Some(Err(e)) => {
+                    reject(&mut report, place, "unknown_episode", e.to_string());
+                    sets[set_idx].1.rejected += 1;
+                    continue;
+                }
+                None => {
+                    reject(
+                        &mut report,
+                        place,
+                        "unknown_episode",
+                        format!(
+                            "no episode with task_id {} under {}",
+                            r.task_id,
+                            cfg.data.display()
+                        ),
+                    );
+                    sets[set_idx].1.rejected += 1;
+                    continue;
+                }
             };
+            let (split, ep) = (&split, &*ep);
             let unit = match score::check_unit(ep, &r) {
                 Ok(u) => u,
                 Err(e) => {
@@ -351,12 +369,22 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
                     if ep.annotations[r.repeat_idx].high_descs.len() <= k {
                         row.status = NO_INSTRUCTION.into();
                     } else if let (true, Some(loc)) = (sub.is_nav(), sub.location) {
+                        // What scoring the unit needs of its episode, so
+                        // that no episode is held until the end.
+                        let (poses, last) = replay(ep);
+                        let (start_t, _) = subgoal_spans(ep)[k];
                         nav_jobs.push(NavJob {
                             row: rows.len(),
                             floor_plan: ep.floor_plan.clone(),
                             target: (loc.gx, loc.gz, loc.dir),
                             subgoal: k,
                             goal: loc,
+                            start: poses.get(start_t).copied().unwrap_or(last),
+                            expert_pl: score::expert_pl(ep, k),
+                            goal_pose: (!r.goal_pred.is_empty())
+                                .then(|| goal_poses(ep, &poses, last)[k]),
+                            actions: std::mem::take(&mut r.actions),
+                            goal_pred: std::mem::take(&mut r.goal_pred),
                         });
                     } else {
                         score::score_other_subgoal(&mut row, ep, &r, k);
@@ -364,7 +392,6 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
                 }
             }
             rows.push(row);
-            records.push(r);
             set_of_row.push(set_idx);
         }
     }
@@ -402,28 +429,21 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
             Some((layout, walk)) => {
                 let mut field = DistanceField::new(layout, nav_jobs[g].target);
                 for job in &nav_jobs[g..end] {
-                    let r = &records[job.row];
-                    let (_, ep) = &index.episodes[&r.task_id];
-                    let k = job.subgoal;
-                    let (poses, last) = replay(ep);
-                    let (start_t, _) = subgoal_spans(ep)[k];
-                    let start_pose = poses.get(start_t).copied().unwrap_or(last);
                     let (o, visited) = replay_nav_unit(
-                        start_pose,
-                        &r.actions,
-                        k == 0,
+                        job.start,
+                        &job.actions,
+                        job.subgoal == 0,
                         walk,
                         &mut field,
                         &job.goal,
                     );
-                    score::fill_nav(&mut rows[job.row], score::expert_pl(ep, k), &o);
-                    if !r.goal_pred.is_empty() {
-                        let goal_pose = goal_poses(ep, &poses, last)[k];
+                    score::fill_nav(&mut rows[job.row], job.expert_pl, &o);
+                    if let Some(goal_pose) = &job.goal_pose {
                         score::fill_goal_error(
                             &mut rows[job.row],
-                            &r.goal_pred,
+                            &job.goal_pred,
                             &visited,
-                            &goal_pose,
+                            goal_pose,
                         );
                     }
                 }

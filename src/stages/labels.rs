@@ -10,7 +10,7 @@ use crate::alfred::source::{read_episode, EpisodeRef};
 use crate::alfred::traj::{Parsed, Reason, Rejection};
 use crate::io::parquet::{OutputFile, ShardedWriter};
 use crate::io::{outdir::Staging, IoError};
-use crate::labels::tokens::PanoramaIndex;
+use crate::labels::tokens::{EpisodePanoramas, PanoramaTable};
 use crate::labels::{episode_labels, episode_row_batch, EpisodeLabels, EpisodeRow};
 use crate::pipeline::driver::{manifest_entry, publish, Read, Source};
 use crate::pipeline::report::RunReport;
@@ -141,10 +141,17 @@ enum Work {
     Failed(IoError),
 }
 
-fn work(r: &EpisodeRef, source: &Source, panoramas: Option<&PanoramaIndex>) -> Read<Work> {
+/// The first half of a worker's episode: read, checked and filtered; an
+/// episode to label waits for its panoramas (`--panoramas`).
+enum Parsed1 {
+    Done(Read<Work>),
+    Label(Box<crate::alfred::traj::Episode>, Box<EpisodeRow>),
+}
+
+fn read(r: &EpisodeRef, source: &Source) -> Parsed1 {
     let task = &source.task;
     let ep = match read_episode(r, source.cap()) {
-        Err(e) => return Read::invalid(e, Work::Skipped(None)),
+        Err(e) => return Parsed1::Done(Read::invalid(e, Work::Skipped(None))),
         Ok(Parsed::NoPlan {
             task_id,
             floor_plan,
@@ -157,15 +164,15 @@ fn work(r: &EpisodeRef, source: &Source, panoramas: Option<&PanoramaIndex>) -> R
                 n_annotations: Some(n_annotations as i32),
                 ..EpisodeRow::default()
             };
-            return Read::rejected(
+            return Parsed1::Done(Read::rejected(
                 task_id,
                 Rejection::expected(Reason::NoPlan),
                 Work::Skipped(Some(Box::new(row))),
-            );
+            ));
         }
         Ok(Parsed::Episode(ep)) => ep,
     };
-    let mut row = EpisodeRow {
+    let row = EpisodeRow {
         split: r.split.clone(),
         task_id: ep.task_id.clone(),
         task_type: Some(ep.task_type.clone()),
@@ -178,27 +185,47 @@ fn work(r: &EpisodeRef, source: &Source, panoramas: Option<&PanoramaIndex>) -> R
         status: "ok".into(),
     };
     if !task.keeps(&ep.task_type) {
-        return Read::rejected(
+        return Parsed1::Done(Read::rejected(
             ep.task_id.clone(),
             Rejection::expected(Reason::TaskFilter),
             Work::Skipped(Some(Box::new(row))),
-        );
+        ));
     }
-    if let Some(idx) = panoramas {
-        let has_nav = ep.low.iter().any(|a| ep.subgoals[a.high_idx].is_nav());
-        if has_nav && !idx.has_episode(&ep.task_id) {
-            row.status = Reason::NoPanorama.as_str().into();
-            return Read::rejected(
-                ep.task_id.clone(),
-                Rejection::new(
-                    Reason::NoPanorama,
-                    "the --panoramas folder has no views of this episode (run panoramas on the same episodes)",
-                ),
-                Work::Skipped(Some(Box::new(row))),
-            );
+    Parsed1::Label(ep, Box::new(row))
+}
+
+/// The episode's panoramas, read from the table in path order (the merge
+/// join): `None` without `--panoramas`.
+type Joined = Option<Result<Option<EpisodePanoramas>, IoError>>;
+
+fn label(r: &EpisodeRef, first: Parsed1, panoramas: Joined) -> Read<Work> {
+    let (ep, mut row) = match first {
+        Parsed1::Done(read) => return read,
+        Parsed1::Label(ep, row) => (ep, row),
+    };
+    // With --panoramas every labelled episode gets the tokens column; one
+    // without navigation steps needs no views (an empty set).
+    let views = match panoramas {
+        None => None,
+        Some(Err(e)) => return Read::done(ep.task_id.clone(), Work::Failed(e)),
+        Some(Ok(Some(p))) => Some(p),
+        Some(Ok(None)) => {
+            let has_nav = ep.low.iter().any(|a| ep.subgoals[a.high_idx].is_nav());
+            if has_nav {
+                row.status = Reason::NoPanorama.as_str().into();
+                return Read::rejected(
+                    ep.task_id.clone(),
+                    Rejection::new(
+                        Reason::NoPanorama,
+                        "the --panoramas folder has no views of this episode (run panoramas on the same episodes)",
+                    ),
+                    Work::Skipped(Some(row)),
+                );
+            }
+            Some(EpisodePanoramas::default())
         }
-    }
-    let labels = match episode_labels(&r.split, &ep, panoramas) {
+    };
+    let labels = match episode_labels(&r.split, &ep, views.as_ref()) {
         Ok(l) => l,
         Err(e) => return Read::done(ep.task_id.clone(), Work::Failed(e)),
     };
@@ -206,19 +233,24 @@ fn work(r: &EpisodeRef, source: &Source, panoramas: Option<&PanoramaIndex>) -> R
     let missing_end = usize::from(!ep.has_end);
     Read::done(
         ep.task_id.clone(),
-        Work::Labelled(Box::new(row), Box::new(labels), missing_end),
+        Work::Labelled(row, Box::new(labels), missing_end),
     )
 }
 
 /// Runs the stage.
 pub fn run(cfg: &LabelsConfig, ctx: &StageCtx) -> Result<LabelsSummary, StageError> {
     let start = Instant::now();
-    let episodes = cfg.source.episodes("labels");
+    let mut episodes = cfg.source.episodes("labels");
+    if cfg.panoramas.is_some() {
+        // An episode's examples with their tokens are about a megabyte:
+        // a small batch keeps memory flat.
+        episodes.batch_per_job = 2;
+    }
     let all = episodes.list()?;
-    let panoramas = cfg
+    let mut panoramas = cfg
         .panoramas
         .as_deref()
-        .map(|p| PanoramaIndex::load_shard(p, ctx.shard))
+        .map(|p| PanoramaTable::open_shard(p, ctx.shard))
         .transpose()?;
     std::fs::create_dir_all(&cfg.out).map_err(|e| IoError::file(&cfg.out, e))?;
     let staging = Staging::new(&cfg.out, &shard::stage_dir("labels", ctx.shard))?;
@@ -262,11 +294,16 @@ pub fn run(cfg: &LabelsConfig, ctx: &StageCtx) -> Result<LabelsSummary, StageErr
     };
 
     let mut report = RunReport::default();
-    episodes.drive(
+    episodes.drive_joined(
         &all,
         ctx,
         &mut report,
-        |r| work(r, &cfg.source, panoramas.as_ref()),
+        |r| read(r, &cfg.source),
+        |first| match (&mut panoramas, first) {
+            (Some(table), Parsed1::Label(ep, _)) => Some(table.episode(&ep.task_id)),
+            _ => None,
+        },
+        label,
         |c, report| {
             let row = match c.work {
                 Some(Work::Labelled(mut row, labels, missing_end)) => {
