@@ -27,6 +27,11 @@ impl Detector for OracleDetector {
             while x < SIZE {
                 let id = row[x];
                 let start = x;
+                // Eight pixels a step while the run lasts (a branch-free
+                // compare the compiler turns into vector instructions).
+                while x + 8 <= SIZE && row[x..x + 8].iter().fold(true, |all, &v| all & (v == id)) {
+                    x += 8;
+                }
                 while x < SIZE && row[x] == id {
                     x += 1;
                 }

@@ -47,6 +47,9 @@ struct Target<'a> {
     /// too (an openable receptacle: its fitted box is the open door or
     /// drawer, which overlaps its neighbours' insides).
     through: &'a [bool],
+    /// Four rows of 1/z values being drawn (never cleared: each row is
+    /// written before it is read).
+    z: &'a mut [[f32; SIZE]; 4],
 }
 
 /// Rasterises one triangle given in camera coordinates (all depths >= NEAR);
@@ -90,6 +93,7 @@ fn raster(cam: &Camera, tri: [[f64; 3]; 3], id: u32, over: u32, color: [u8; 3], 
         (ea, eb, ec)
     };
     let e = [edge(p[1], p[2]), edge(p[2], p[0]), edge(p[0], p[1])];
+    let mut spans: Spans = Spans::new();
     for py in miny as usize..maxy as usize {
         let y = py as f64 + 0.5;
         // The x-interval of pixel centres where every w_k >= 0.
@@ -123,18 +127,17 @@ fn raster(cam: &Camera, tri: [[f64; 3]; 3], id: u32, over: u32, color: [u8; 3], 
         let row = py * SIZE;
         let mut iz = start;
         if over == 0 && t.rgb.is_none() {
-            // The common case (no preview, no container): a tight loop.
-            let (depth, inst) = (
-                &mut t.inv_depth[row + x0..=row + x1 as usize],
-                &mut t.instance[row + x0..=row + x1 as usize],
-            );
-            for (d, n) in depth.iter_mut().zip(inst.iter_mut()) {
-                let z = iz as f32;
-                iz += step;
-                if z > *d {
-                    *d = z;
-                    *n = id;
-                }
+            // The common case (no preview, no container): rows are
+            // gathered and drawn four at a time.
+            spans.push(Span {
+                at: row + x0,
+                len: x1 as usize + 1 - x0,
+                start,
+                step,
+            });
+            if spans.len() == 4 {
+                fill4(&spans, id, t);
+                spans.clear();
             }
             continue;
         }
@@ -152,24 +155,149 @@ fn raster(cam: &Camera, tri: [[f64; 3]; 3], id: u32, over: u32, color: [u8; 3], 
             }
         }
     }
+    for sp in &spans {
+        fill_row(sp, sp.len, sp.start, id, t);
+    }
 }
 
-/// Clips a polygon (camera coordinates) to depth >= NEAR.
-fn clip_near(poly: &[[f64; 3]]) -> Vec<[f64; 3]> {
-    let mut out = Vec::with_capacity(poly.len() + 2);
-    for i in 0..poly.len() {
+/// One row's run of covered pixel centres: from buffer index `at`, `len`
+/// pixels, 1/z `start` at the first and `step` more at each next one.
+#[derive(Clone, Copy)]
+struct Span {
+    at: usize,
+    len: usize,
+    start: f64,
+    step: f64,
+}
+
+/// Up to four rows waiting to be drawn.
+struct Spans {
+    rows: [Span; 4],
+    n: usize,
+}
+
+impl Spans {
+    fn new() -> Self {
+        let none = Span {
+            at: 0,
+            len: 0,
+            start: 0.0,
+            step: 0.0,
+        };
+        Spans {
+            rows: [none; 4],
+            n: 0,
+        }
+    }
+    fn push(&mut self, s: Span) {
+        self.rows[self.n] = s;
+        self.n += 1;
+    }
+    fn len(&self) -> usize {
+        self.n
+    }
+    fn clear(&mut self) {
+        self.n = 0;
+    }
+}
+
+impl<'a> IntoIterator for &'a Spans {
+    type Item = &'a Span;
+    type IntoIter = std::slice::Iter<'a, Span>;
+    fn into_iter(self) -> Self::IntoIter {
+        self.rows[..self.n].iter()
+    }
+}
+
+/// Depth-tests a run of pixels against their 1/z values `z`: a branch-free
+/// loop the compiler turns into vector compares and blends.
+#[inline]
+fn blend(z: &[f32], depth: &mut [f32], inst: &mut [u32], id: u32) {
+    for ((z, d), n) in z.iter().zip(depth.iter_mut()).zip(inst.iter_mut()) {
+        // All ones where nearer: selects by masks, not branches.
+        let m = u32::from(*z > *d).wrapping_neg();
+        *n = (id & m) | (*n & !m);
+        *d = f32::from_bits((z.to_bits() & m) | (d.to_bits() & !m));
+    }
+}
+
+/// Depth-tests and writes pixels `from..sp.len` of a row, 1/z being `iz`
+/// at pixel `from` (the same sums, in the same order, as a row drawn on
+/// its own).
+fn fill_row(sp: &Span, len: usize, iz: f64, id: u32, t: &mut Target) {
+    let from = sp.len - len;
+    let mut iz = iz;
+    let z = &mut t.z[0];
+    for v in &mut z[..len] {
+        *v = iz as f32;
+        iz += sp.step;
+    }
+    let range = sp.at + from..sp.at + sp.len;
+    blend(
+        &t.z[0][..len],
+        &mut t.inv_depth[range.clone()],
+        &mut t.instance[range],
+        id,
+    );
+}
+
+/// Four rows of one triangle at once: each row's 1/z is a running sum
+/// (`iz += step`, one add after another, exactly as a row drawn on its
+/// own), so a row alone waits on every add; four independent sums keep
+/// the core busy, and the depth test then runs on whole rows. Rows of one
+/// triangle never share a pixel, so the order they are drawn in changes
+/// nothing.
+fn fill4(spans: &Spans, id: u32, t: &mut Target) {
+    let r = &spans.rows;
+    let common = r.iter().map(|s| s.len).min().unwrap_or(0);
+    let step = [r[0].step, r[1].step, r[2].step, r[3].step];
+    let mut iz = [r[0].start, r[1].start, r[2].start, r[3].start];
+    let z = &mut *t.z;
+    // Pixel k of the four rows in turn: the index is the interleaving.
+    #[allow(clippy::needless_range_loop)]
+    for k in 0..common {
+        for j in 0..4 {
+            z[j][k] = iz[j] as f32;
+            iz[j] += step[j];
+        }
+    }
+    for ((zj, sp), (izj, stepj)) in z.iter_mut().zip(r).zip(iz.iter_mut().zip(step)) {
+        for v in &mut zj[common..sp.len] {
+            *v = *izj as f32;
+            *izj += stepj;
+        }
+    }
+    for (zj, sp) in t.z.iter().zip(r) {
+        let range = sp.at..sp.at + sp.len;
+        blend(
+            &zj[..sp.len],
+            &mut t.inv_depth[range.clone()],
+            &mut t.instance[range],
+            id,
+        );
+    }
+}
+
+/// Clips a quad (camera coordinates) to depth >= NEAR: at most five
+/// corners, in a fixed array (no allocation per face).
+fn clip_near(poly: &[[f64; 3]; 4]) -> ([[f64; 3]; 6], usize) {
+    let mut out = [[0.0; 3]; 6];
+    let mut n = 0;
+    for i in 0..4 {
         let a = poly[i];
-        let b = poly[(i + 1) % poly.len()];
+        let b = poly[(i + 1) % 4];
         let (ina, inb) = (a[2] >= NEAR, b[2] >= NEAR);
         if ina {
-            out.push(a);
+            out[n] = a;
+            n += 1;
         }
         if ina != inb {
             let s = (NEAR - a[2]) / (b[2] - a[2]);
-            out.push([a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]), NEAR]);
+            out[n] = [a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]), NEAR];
+            n += 1;
         }
     }
-    out
+    (out, n)
 }
 
 /// ALFRED's openable classes (`gen/constants.py`, OPENABLE_CLASS_LIST).
@@ -190,11 +318,13 @@ impl Renderer for ProxyRenderer {
                     .map(|o| OPENABLE.contains(&o.class.as_str())),
             )
             .collect();
+        let mut z = Box::new([[0f32; SIZE]; 4]);
         let mut t = Target {
             instance: &mut frame.instance,
             inv_depth: &mut frame.inv_depth,
             rgb: frame.rgb.as_deref_mut(),
             through: &through,
+            z: &mut z,
         };
         let light = [0.35, 0.85, 0.4];
         for (k, o) in scene.objects.iter().enumerate() {
@@ -255,9 +385,9 @@ impl Renderer for ProxyRenderer {
                 } else {
                     base
                 };
-                let poly = clip_near(&[cc[quad[0]], cc[quad[1]], cc[quad[2]], cc[quad[3]]]);
+                let (poly, n) = clip_near(&[cc[quad[0]], cc[quad[1]], cc[quad[2]], cc[quad[3]]]);
                 let over = o.container.map_or(0, |c| c as u32 + 1);
-                for i in 1..poly.len().saturating_sub(1) {
+                for i in 1..n.saturating_sub(1) {
                     raster(
                         cam,
                         [poly[0], poly[i], poly[i + 1]],
