@@ -362,7 +362,51 @@ where
     S: FnMut(R) -> Result<(), E>,
     E: Send,
 {
-    ordered_map_joined(items, jobs, 64, f, |_| (), |_, r, ()| r, sink)
+    ordered_map_batched(items, jobs, 64, f, sink)
+}
+
+/// [`ordered_map`] with `per_job` items a thread between two hand-overs
+/// to the sink (about three batches of results are in flight).
+pub fn ordered_map_batched<T, R, F, S, E>(
+    items: &[T],
+    jobs: usize,
+    per_job: usize,
+    f: F,
+    mut sink: S,
+) -> Result<(), E>
+where
+    T: Sync,
+    R: Send,
+    F: Fn(&T) -> R + Sync + Send,
+    S: FnMut(R) -> Result<(), E>,
+    E: Send,
+{
+    use rayon::prelude::*;
+    let jobs = jobs.max(1);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(jobs)
+        .build()
+        .expect("a rayon pool");
+    let batch = per_job.max(1) * jobs;
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<R>>(2);
+    std::thread::scope(|scope| {
+        let f = &f;
+        let pool = &pool;
+        scope.spawn(move || {
+            for chunk in items.chunks(batch) {
+                let results: Vec<R> = pool.install(|| chunk.par_iter().map(f).collect());
+                if tx.send(results).is_err() {
+                    return;
+                }
+            }
+        });
+        for results in rx {
+            for r in results {
+                sink(r)?;
+            }
+        }
+        Ok(())
+    })
 }
 
 /// [`ordered_map`] with a sequential step in the middle: `first` runs in

@@ -10,7 +10,7 @@ use std::time::Instant;
 
 use serde_json::{json, Value};
 
-use crate::alfred::source::{list_episodes, ordered_map_joined, EpisodeRef};
+use crate::alfred::source::{list_episodes, ordered_map_batched, ordered_map_joined, EpisodeRef};
 use crate::alfred::task::TaskFilter;
 use crate::alfred::traj::{Parsed, Rejection};
 use crate::io::manifest;
@@ -184,15 +184,9 @@ impl<'a> Episodes<'a> {
         work: impl Fn(&EpisodeRef) -> Read<W> + Sync + Send,
         sink: impl FnMut(Claimed<'_, W>, &mut RunReport) -> Result<(), StageError>,
     ) -> Result<&'e [EpisodeRef], StageError> {
-        self.drive_joined(
-            all,
-            ctx,
-            report,
-            |r| work(r),
-            |_| (),
-            |_, read, ()| read,
-            sink,
-        )
+        self.drive_with(all, ctx, report, sink, |refs, each| {
+            ordered_map_batched(refs, ctx.jobs, self.batch_per_job, &work, each)
+        })
     }
 
     /// [`Episodes::drive`] with the work in two parallel halves and a
@@ -208,7 +202,26 @@ impl<'a> Episodes<'a> {
         first: impl Fn(&EpisodeRef) -> A + Sync + Send,
         join: impl FnMut(&A) -> B + Send,
         then: impl Fn(&EpisodeRef, A, B) -> Read<W> + Sync + Send,
+        sink: impl FnMut(Claimed<'_, W>, &mut RunReport) -> Result<(), StageError>,
+    ) -> Result<&'e [EpisodeRef], StageError> {
+        self.drive_with(all, ctx, report, sink, |refs, each| {
+            ordered_map_joined(refs, ctx.jobs, self.batch_per_job, first, join, then, each)
+        })
+    }
+
+    /// This shard's episodes through `map` (which hands each worker
+    /// result to `each`, in path order), with the claim, the record and
+    /// the progress bar around `sink`.
+    fn drive_with<'e, W>(
+        &self,
+        all: &'e [EpisodeRef],
+        ctx: &StageCtx,
+        report: &mut RunReport,
         mut sink: impl FnMut(Claimed<'_, W>, &mut RunReport) -> Result<(), StageError>,
+        map: impl FnOnce(
+            &[EpisodeRef],
+            &mut dyn FnMut(Read<W>) -> Result<(), StageError>,
+        ) -> Result<(), StageError>,
     ) -> Result<&'e [EpisodeRef], StageError> {
         let keep = self.keep;
         let (range, mut first_claim) =
@@ -216,44 +229,36 @@ impl<'a> Episodes<'a> {
         let refs = &all[range];
         let pb = crate::pipeline::progress::bar(refs.len() as u64, self.name, ctx.progress);
         let mut index = 0usize;
-        ordered_map_joined(
-            refs,
-            ctx.jobs,
-            self.batch_per_job,
-            first,
-            join,
-            then,
-            |read| -> Result<(), StageError> {
-                let episode = &refs[index];
-                index += 1;
-                report.read += 1;
-                pb.inc(1);
-                let duplicate = read
-                    .task_id
-                    .as_deref()
-                    .and_then(|id| first_claim.claim(id).err());
-                let (rejection, work) = match duplicate {
-                    Some(e) => (Some(e), None),
-                    None => (read.rejection, Some(read.work)),
-                };
-                if let Some(e) = &rejection {
-                    report.record(&episode.path, e, |line| {
-                        if self.print {
-                            pb.suspend(|| eprintln!("{line}"))
-                        }
-                    });
-                }
-                sink(
-                    Claimed {
-                        episode,
-                        task_id: read.task_id,
-                        rejection,
-                        work,
-                    },
-                    report,
-                )
-            },
-        )?;
+        map(refs, &mut |read| -> Result<(), StageError> {
+            let episode = &refs[index];
+            index += 1;
+            report.read += 1;
+            pb.inc(1);
+            let duplicate = read
+                .task_id
+                .as_deref()
+                .and_then(|id| first_claim.claim(id).err());
+            let (rejection, work) = match duplicate {
+                Some(e) => (Some(e), None),
+                None => (read.rejection, Some(read.work)),
+            };
+            if let Some(e) = &rejection {
+                report.record(&episode.path, e, |line| {
+                    if self.print {
+                        pb.suspend(|| eprintln!("{line}"))
+                    }
+                });
+            }
+            sink(
+                Claimed {
+                    episode,
+                    task_id: read.task_id,
+                    rejection,
+                    work,
+                },
+                report,
+            )
+        })?;
         pb.finish_and_clear();
         Ok(refs)
     }
