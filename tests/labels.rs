@@ -378,3 +378,104 @@ fn checked_in_schemas_match_the_code() {
     assert_eq!(code, 1);
     assert!(err.contains("steps.schema.json"), "{err}");
 }
+
+/// A panorama table of `n` episodes (`ep0`, `ep1`, ...), episode k with
+/// k + 1 steps of eight views and one detection a view whose box encodes
+/// (k, t, view); written three episodes a file, so a walk crosses files.
+fn panorama_table(dir: &Path, n: usize) {
+    use alfred_prep::detect::Detection;
+    use alfred_prep::io::parquet::ShardedWriter;
+    use alfred_prep::stages::panoramas::{views_batch, ViewRow};
+    let mut w = ShardedWriter::new(dir, "panoramas", alfred_prep::schema::panoramas(), 3).unwrap();
+    for k in 0..n {
+        let rows: Vec<ViewRow> = (0..=k as i32)
+            .flat_map(|t| {
+                (0..8i8).map(move |view| ViewRow {
+                    t,
+                    view,
+                    view_rotation: 45 * view as i32,
+                    horizon: 30,
+                    detections: vec![Detection {
+                        object_id: format!("Mug|{k}"),
+                        class: if view % 2 == 0 { "Mug" } else { "Apple" }.into(),
+                        x1: k as i16,
+                        y1: t as i16,
+                        x2: 100 + view as i16,
+                        y2: 200,
+                        pixels: 10,
+                        score: 1.0,
+                    }],
+                })
+            })
+            .collect();
+        w.write_episode(
+            "valid_seen",
+            &views_batch("valid_seen", &format!("ep{k}"), &rows).unwrap(),
+        )
+        .unwrap();
+    }
+    w.finish().unwrap();
+}
+
+#[test]
+fn the_panorama_walk_reads_each_episode_in_any_order() {
+    use alfred_prep::labels::tokens::PanoramaTable;
+    let tmp = tempfile::tempdir().unwrap();
+    panorama_table(tmp.path(), 7);
+    let check = |table: &mut PanoramaTable, k: usize| {
+        let ep = table.episode(&format!("ep{k}")).unwrap().unwrap();
+        for t in 0..=k as i32 {
+            let tokens = ep.tokens(t).unwrap();
+            assert_eq!(tokens.len(), 8, "ep{k} t{t}");
+            for (view, tok) in tokens.iter().enumerate() {
+                assert_eq!(tok.view as usize, view);
+                assert_eq!(tok.class, if view % 2 == 0 { "Mug" } else { "Apple" });
+                // The box's corners are (k, t) .. (100 + view, 200).
+                let cx = (k as f32 + 100.0 + view as f32 + 1.0) / 600.0;
+                let cy = (t as f32 + 200.0 + 1.0) / 600.0;
+                assert!(
+                    (tok.cx - cx).abs() < 1e-6 && (tok.cy - cy).abs() < 1e-6,
+                    "ep{k} t{t} v{view}"
+                );
+            }
+        }
+        assert!(
+            ep.tokens(k as i32 + 1).is_none(),
+            "ep{k} has no step {}",
+            k + 1
+        );
+    };
+    let mut table = PanoramaTable::open(tmp.path()).unwrap();
+    // In the table's order, skipping some, then backwards.
+    for k in [0, 1, 3, 4, 6] {
+        check(&mut table, k);
+    }
+    for k in [5, 2, 0, 6] {
+        check(&mut table, k);
+    }
+    assert!(table.episode("ep99").unwrap().is_none());
+    assert!(table.has_episode("ep3") && !table.has_episode("ep99"));
+}
+
+#[test]
+fn a_panorama_folder_holding_an_episode_twice_is_refused_named() {
+    use alfred_prep::labels::tokens::PanoramaTable;
+    let tmp = tempfile::tempdir().unwrap();
+    panorama_table(tmp.path(), 2);
+    // A second copy of the table's only file, as a stale file would be.
+    let files: Vec<_> = std::fs::read_dir(tmp.path())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "parquet"))
+        .collect();
+    assert_eq!(files.len(), 1);
+    std::fs::copy(&files[0], tmp.path().join("part-00009-of-00010.parquet")).unwrap();
+    let err = PanoramaTable::open(tmp.path())
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(
+        err.contains("part-00009-of-00010.parquet") && err.contains("ep0"),
+        "{err}"
+    );
+}

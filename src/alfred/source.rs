@@ -501,6 +501,38 @@ mod tests {
     }
 
     #[test]
+    fn ordered_map_joined_joins_in_order() {
+        // The join keeps a running count (a cursor): it must see the first
+        // half's results in input order, whatever the thread count.
+        let items: Vec<u32> = (0..1000).collect();
+        for (jobs, per_job) in [(1, 1), (2, 3), (4, 64)] {
+            let mut seen = 0u32;
+            let mut out = Vec::new();
+            ordered_map_joined(
+                &items,
+                jobs,
+                per_job,
+                |x| x * 3,
+                |a| {
+                    seen += 1;
+                    (*a, seen)
+                },
+                |x, a, (b, n)| {
+                    assert_eq!(a, b);
+                    (*x, a, n)
+                },
+                |r| {
+                    out.push(r);
+                    Ok::<(), ()>(())
+                },
+            )
+            .unwrap();
+            let want: Vec<_> = items.iter().map(|&x| (x, 3 * x, x + 1)).collect();
+            assert_eq!(out, want, "jobs {jobs}, {per_job} a job");
+        }
+    }
+
+    #[test]
     fn ordered_map_stops_on_sink_error() {
         let items: Vec<u32> = (0..10_000).collect();
         let mut seen = 0;
