@@ -36,7 +36,7 @@ pub fn batch(
 
 /// A Rust value that is one Arrow cell: its column's type and nullability
 /// (`Option` is a nullable column), and how a column of such values is
-/// built. A row type declared with [`row_table!`] gets its fields and its
+/// built. A row type declared with `row_table!` gets its fields and its
 /// columns from these, so its schema and its builder cannot disagree.
 pub trait Cell {
     /// The column's Arrow type.

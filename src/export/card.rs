@@ -195,7 +195,7 @@ fn how_made(m: &Value, stage: &str) -> Option<Value> {
     Some(Value::Object(keep))
 }
 
-/// [`write`], with a failure (a table file there that cannot be read) said
+/// `write`, with a failure (a table file there that cannot be read) said
 /// on stderr instead of failing the stage whose tables are already in
 /// place: the card is then not rewritten.
 pub fn refresh(out: &Path) {

@@ -270,7 +270,7 @@ const MAX_STEM: usize = 160;
 /// `trial a` and `trial_A`) `frames/<split>/<trial>.<8 hex>.mcap` for each of
 /// them, the hex from the episode's path under the data root. Made from the
 /// whole list, so every shard names every episode alike. A trial name
-/// longer than [`MAX_STEM`] bytes is cut there and always gets the hex.
+/// longer than `MAX_STEM` bytes is cut there and always gets the hex.
 pub fn frames_names(all: &[EpisodeRef]) -> HashMap<&std::path::Path, String> {
     let base = |r: &EpisodeRef| {
         (

@@ -1,6 +1,6 @@
 //! `traj_data.json`: the episode model the stages use and its validation
-//! from the wire fields (contract §1). The wire reader is [`wire`], the
-//! rejection taxonomy [`reject`].
+//! from the wire fields (contract §1). The wire reader is `wire`, the
+//! rejection taxonomy `reject`.
 
 mod reject;
 mod wire;
