@@ -372,7 +372,7 @@ pub fn ordered_map_batched<T, R, F, S, E>(
     jobs: usize,
     per_job: usize,
     f: F,
-    mut sink: S,
+    sink: S,
 ) -> Result<(), E>
 where
     T: Sync,
@@ -382,30 +382,8 @@ where
     E: Send,
 {
     use rayon::prelude::*;
-    let jobs = jobs.max(1);
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(jobs)
-        .build()
-        .expect("a rayon pool");
-    let batch = per_job.max(1) * jobs;
-    let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<R>>(2);
-    std::thread::scope(|scope| {
-        let f = &f;
-        let pool = &pool;
-        scope.spawn(move || {
-            for chunk in items.chunks(batch) {
-                let results: Vec<R> = pool.install(|| chunk.par_iter().map(f).collect());
-                if tx.send(results).is_err() {
-                    return;
-                }
-            }
-        });
-        for results in rx {
-            for r in results {
-                sink(r)?;
-            }
-        }
-        Ok(())
+    in_batches(items, jobs, per_job, sink, |pool, chunk| {
+        pool.install(|| chunk.par_iter().map(&f).collect())
     })
 }
 
@@ -413,8 +391,10 @@ where
 /// parallel, then `join` sees each result in input order on one thread (a
 /// merge join against a stream read in the same order: it may keep a
 /// cursor), then `then` finishes each item in parallel with its first
-/// result and what `join` gave it. One batch of items is in flight at a time, so what `join`
-/// hands out is bounded by the batch, not by the input.
+/// result and what `join` gave it. Batches are as in
+/// [`ordered_map_batched`], so what `join` hands out and what the workers
+/// return is bounded by the batch, not by the input: a stage whose results
+/// are large takes a small batch.
 pub fn ordered_map_joined<T, A, B, R, F, G, H, S, E>(
     items: &[T],
     jobs: usize,
@@ -422,7 +402,7 @@ pub fn ordered_map_joined<T, A, B, R, F, G, H, S, E>(
     first: F,
     mut join: G,
     then: H,
-    mut sink: S,
+    sink: S,
 ) -> Result<(), E>
 where
     T: Sync,
@@ -436,34 +416,54 @@ where
     E: Send,
 {
     use rayon::prelude::*;
+    in_batches(items, jobs, per_job, sink, |pool, chunk| {
+        let a: Vec<A> = pool.install(|| chunk.par_iter().map(&first).collect());
+        let joined: Vec<(&T, A, B)> = chunk
+            .iter()
+            .zip(a)
+            .map(|(t, a)| {
+                let b = join(&a);
+                (t, a, b)
+            })
+            .collect();
+        pool.install(|| {
+            joined
+                .into_par_iter()
+                .map(|(t, a, b)| then(t, a, b))
+                .collect()
+        })
+    })
+}
+
+/// The frame both ordered maps share: a pool of `jobs` threads, a producer
+/// thread that turns each batch of `per_job * jobs` items into their
+/// results with `batch`, and `sink` fed in input order, with at most two
+/// finished batches waiting for it.
+fn in_batches<T, R, S, E>(
+    items: &[T],
+    jobs: usize,
+    per_job: usize,
+    mut sink: S,
+    mut batch: impl FnMut(&rayon::ThreadPool, &[T]) -> Vec<R> + Send,
+) -> Result<(), E>
+where
+    T: Sync,
+    R: Send,
+    S: FnMut(R) -> Result<(), E>,
+    E: Send,
+{
     let jobs = jobs.max(1);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(jobs)
         .build()
         .expect("a rayon pool");
-    let batch = per_job.max(1) * jobs;
+    let size = per_job.max(1) * jobs;
     let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<R>>(2);
     std::thread::scope(|scope| {
-        let (first, then) = (&first, &then);
         let pool = &pool;
         scope.spawn(move || {
-            for chunk in items.chunks(batch) {
-                let a: Vec<A> = pool.install(|| chunk.par_iter().map(first).collect());
-                let joined: Vec<(&T, A, B)> = chunk
-                    .iter()
-                    .zip(a)
-                    .map(|(t, a)| {
-                        let b = join(&a);
-                        (t, a, b)
-                    })
-                    .collect();
-                let results: Vec<R> = pool.install(|| {
-                    joined
-                        .into_par_iter()
-                        .map(|(t, a, b)| then(t, a, b))
-                        .collect()
-                });
-                if tx.send(results).is_err() {
+            for chunk in items.chunks(size) {
+                if tx.send(batch(pool, chunk)).is_err() {
                     return;
                 }
             }

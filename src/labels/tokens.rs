@@ -134,6 +134,34 @@ struct Cursor {
     next: u64,
 }
 
+impl Cursor {
+    /// Reads the next batch once the current one is used up; returns how
+    /// many of its rows are not consumed yet.
+    fn fill(&mut self, path: &Path) -> Result<usize, IoError> {
+        if self.batch.is_none() {
+            self.batch = match self.reader.next() {
+                Some(b) => Some(b.map_err(|e| IoError::parquet(path, e.into()))?),
+                None => return Err(not_panoramas(path, "fewer rows than its task_id column")),
+            };
+            self.offset = 0;
+        }
+        Ok(self.batch.as_ref().expect("a batch").num_rows() - self.offset)
+    }
+
+    /// Consumes `n` rows of the current batch.
+    fn consume(&mut self, n: usize) {
+        self.offset += n;
+        self.next += n as u64;
+        if self
+            .batch
+            .as_ref()
+            .is_some_and(|b| self.offset == b.num_rows())
+        {
+            self.batch = None;
+        }
+    }
+}
+
 /// A `panoramas` folder read as a stream for a merge join: `labels`
 /// asks for episodes in path order, the table holds them in path order,
 /// so a cursor walks the files once and memory holds one episode's
@@ -348,20 +376,8 @@ impl PanoramaTable {
         }
         let c = self.cursor.as_mut().expect("an open cursor");
         while c.next < row {
-            if c.batch.is_none() {
-                c.batch = match c.reader.next() {
-                    Some(b) => Some(b.map_err(|e| IoError::parquet(path, e.into()))?),
-                    None => return Err(not_panoramas(path, "fewer rows than its task_id column")),
-                };
-                c.offset = 0;
-            }
-            let left = c.batch.as_ref().expect("a batch").num_rows() - c.offset;
-            let skip = left.min((row - c.next) as usize);
-            c.offset += skip;
-            c.next += skip as u64;
-            if c.offset == c.batch.as_ref().expect("a batch").num_rows() {
-                c.batch = None;
-            }
+            let left = c.fill(path)?;
+            c.consume(left.min((row - c.next) as usize));
         }
         Ok(())
     }
@@ -380,15 +396,8 @@ impl PanoramaTable {
         let mut class_ids: HashMap<String, u32> = HashMap::new();
         let mut left = span.rows;
         while left > 0 {
-            if c.batch.is_none() {
-                c.batch = match c.reader.next() {
-                    Some(b) => Some(b.map_err(|e| IoError::parquet(&path, e.into()))?),
-                    None => return Err(not_panoramas(&path, "fewer rows than its task_id column")),
-                };
-                c.offset = 0;
-            }
+            let n = c.fill(&path)?.min(left as usize);
             let batch = c.batch.as_ref().expect("a batch");
-            let n = (batch.num_rows() - c.offset).min(left as usize);
             let bad = |what: &str| not_panoramas(&path, what);
             let col = |n: &str| {
                 batch
@@ -454,12 +463,8 @@ impl PanoramaTable {
                     });
                 }
             }
-            c.offset += n;
-            c.next += n as u64;
+            c.consume(n);
             left -= n as u64;
-            if c.offset == batch.num_rows() {
-                c.batch = None;
-            }
         }
         Ok(Some(ep))
     }
