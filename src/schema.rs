@@ -13,6 +13,15 @@ use crate::io::parquet::SCHEMA_VERSION_KEY;
 /// Version of the table layouts; bumped when a column changes.
 pub const SCHEMA_VERSION: &str = "3";
 
+/// Builds a schema (or field) once per process and hands out clones of the
+/// `Arc`: the stages ask for it per episode.
+macro_rules! once {
+    ($t:ty, $e:expr) => {{
+        static CELL: std::sync::LazyLock<$t> = std::sync::LazyLock::new(|| $e);
+        CELL.clone()
+    }};
+}
+
 fn with_version(fields: Vec<Field>) -> SchemaRef {
     Arc::new(Schema::new(fields).with_metadata(HashMap::from([(
         SCHEMA_VERSION_KEY.to_string(),
@@ -268,49 +277,55 @@ fn int32(name: &str) -> Field {
 
 /// `steps`: one row per expert low action.
 pub fn steps() -> SchemaRef {
-    with_version(vec![
-        utf8("split"),
-        utf8("task_id"),
-        int32("t"),
-        int32("high_idx"),
-        utf8("subgoal_type"),
-        utf8("action"),
-        Field::new("x", DataType::Float64, false),
-        Field::new("z", DataType::Float64, false),
-        int32("rotation"),
-        int32("horizon"),
-        Field::new("is_nav", DataType::Boolean, false),
-        Field::new("goal_sin", DataType::Float64, false),
-        Field::new("goal_cos", DataType::Float64, false),
-        Field::new("goal_dist", DataType::Float64, true),
-        // The object the agent holds before this step (contract §4), or null.
-        Field::new("held_object", DataType::Utf8, true),
-    ])
+    once!(SchemaRef, {
+        with_version(vec![
+            utf8("split"),
+            utf8("task_id"),
+            int32("t"),
+            int32("high_idx"),
+            utf8("subgoal_type"),
+            utf8("action"),
+            Field::new("x", DataType::Float64, false),
+            Field::new("z", DataType::Float64, false),
+            int32("rotation"),
+            int32("horizon"),
+            Field::new("is_nav", DataType::Boolean, false),
+            Field::new("goal_sin", DataType::Float64, false),
+            Field::new("goal_cos", DataType::Float64, false),
+            Field::new("goal_dist", DataType::Float64, true),
+            // The object the agent holds before this step (contract §4), or null.
+            Field::new("held_object", DataType::Utf8, true),
+        ])
+    })
 }
 
 /// The struct of one spatial token in `steps.tokens`.
 pub fn token_fields() -> arrow::datatypes::Fields {
-    let f32f = |n: &str| Field::new(n, DataType::Float32, false);
-    arrow::datatypes::Fields::from(vec![
-        utf8("class"),
-        Field::new("view", DataType::Int8, false),
-        f32f("cx"),
-        f32f("cy"),
-        f32f("w"),
-        f32f("h"),
-        f32f("theta_deg"),
-        f32f("phi_deg"),
-        Field::new(
-            "vec",
-            DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), 5),
-            false,
-        ),
-    ])
+    once!(arrow::datatypes::Fields, {
+        let f32f = |n: &str| Field::new(n, DataType::Float32, false);
+        arrow::datatypes::Fields::from(vec![
+            utf8("class"),
+            Field::new("view", DataType::Int8, false),
+            f32f("cx"),
+            f32f("cy"),
+            f32f("w"),
+            f32f("h"),
+            f32f("theta_deg"),
+            f32f("phi_deg"),
+            Field::new(
+                "vec",
+                DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), 5),
+                false,
+            ),
+        ])
+    })
 }
 
 /// The list item field of `steps.tokens`.
 pub fn token_item() -> Arc<Field> {
-    Arc::new(Field::new("item", DataType::Struct(token_fields()), false))
+    once!(Arc<Field>, {
+        Arc::new(Field::new("item", DataType::Struct(token_fields()), false))
+    })
 }
 
 /// The tensor-friendly token columns (schema version 3): per row a list of
@@ -335,83 +350,93 @@ pub fn token_tensor_fields() -> Vec<Field> {
 /// `steps` with the `tokens` column and its tensor-friendly twins
 /// (`labels --panoramas`).
 pub fn steps_with_tokens() -> SchemaRef {
-    let base = steps();
-    let mut fields: Vec<Field> = base.fields().iter().map(|f| f.as_ref().clone()).collect();
-    fields.push(Field::new("tokens", DataType::List(token_item()), false));
-    fields.extend(token_tensor_fields());
-    with_version(fields)
+    once!(SchemaRef, {
+        let base = steps();
+        let mut fields: Vec<Field> = base.fields().iter().map(|f| f.as_ref().clone()).collect();
+        fields.push(Field::new("tokens", DataType::List(token_item()), false));
+        fields.extend(token_tensor_fields());
+        with_version(fields)
+    })
 }
 
 /// `examples` (`labels --panoramas`): one row per (navigation step,
 /// annotation with subgoal rows) — everything a trainer reads, in one table.
 pub fn examples() -> SchemaRef {
-    let mut fields = vec![
-        utf8("split"),
-        utf8("task_id"),
-        int32("repeat_idx"),
-        int32("t"),
-        int32("high_idx"),
-        utf8("instruction"),
-        Field::new("next_instruction", DataType::Utf8, true),
-        Field::new("goal_sin", DataType::Float64, false),
-        Field::new("goal_cos", DataType::Float64, false),
-        Field::new("goal_dist", DataType::Float64, true),
-    ];
-    fields.extend(token_tensor_fields());
-    with_version(fields)
+    once!(SchemaRef, {
+        let mut fields = vec![
+            utf8("split"),
+            utf8("task_id"),
+            int32("repeat_idx"),
+            int32("t"),
+            int32("high_idx"),
+            utf8("instruction"),
+            Field::new("next_instruction", DataType::Utf8, true),
+            Field::new("goal_sin", DataType::Float64, false),
+            Field::new("goal_cos", DataType::Float64, false),
+            Field::new("goal_dist", DataType::Float64, true),
+        ];
+        fields.extend(token_tensor_fields());
+        with_version(fields)
+    })
 }
 
 /// `subgoals`: one row per (episode, annotation, subgoal).
 pub fn subgoals() -> SchemaRef {
-    with_version(SubgoalRow::fields())
+    once!(SchemaRef, { with_version(SubgoalRow::fields()) })
 }
 
 /// `episodes`: one row per episode read, whatever became of it. Fields that
 /// a rejected episode cannot tell are null.
 pub fn episodes() -> SchemaRef {
-    with_version(EpisodeRow::fields())
+    once!(SchemaRef, { with_version(EpisodeRow::fields()) })
 }
 
 /// The struct of one detection in `panoramas.detections`.
 pub fn detection_fields() -> arrow::datatypes::Fields {
-    let i16f = |n: &str| Field::new(n, DataType::Int16, false);
-    arrow::datatypes::Fields::from(vec![
-        utf8("object_id"),
-        utf8("class"),
-        i16f("x1"),
-        i16f("y1"),
-        i16f("x2"),
-        i16f("y2"),
-        int32("pixels"),
-        Field::new("score", DataType::Float32, false),
-    ])
+    once!(arrow::datatypes::Fields, {
+        let i16f = |n: &str| Field::new(n, DataType::Int16, false);
+        arrow::datatypes::Fields::from(vec![
+            utf8("object_id"),
+            utf8("class"),
+            i16f("x1"),
+            i16f("y1"),
+            i16f("x2"),
+            i16f("y2"),
+            int32("pixels"),
+            Field::new("score", DataType::Float32, false),
+        ])
+    })
 }
 
 /// The list item field of `panoramas.detections`.
 pub fn detection_item() -> Arc<Field> {
-    Arc::new(Field::new(
-        "item",
-        DataType::Struct(detection_fields()),
-        false,
-    ))
+    once!(Arc<Field>, {
+        Arc::new(Field::new(
+            "item",
+            DataType::Struct(detection_fields()),
+            false,
+        ))
+    })
 }
 
 /// `panoramas`: one row per (step, view) with the view's detections.
 pub fn panoramas() -> SchemaRef {
-    with_version(vec![
-        utf8("split"),
-        utf8("task_id"),
-        int32("t"),
-        Field::new("view", DataType::Int8, false),
-        int32("view_rotation"),
-        int32("horizon"),
-        Field::new("detections", DataType::List(detection_item()), false),
-    ])
+    once!(SchemaRef, {
+        with_version(vec![
+            utf8("split"),
+            utf8("task_id"),
+            int32("t"),
+            Field::new("view", DataType::Int8, false),
+            int32("view_rotation"),
+            int32("horizon"),
+            Field::new("detections", DataType::List(detection_item()), false),
+        ])
+    })
 }
 
 /// `per_unit`: one row per evaluated rollout unit with its scores.
 pub fn per_unit() -> SchemaRef {
-    with_version(UnitScore::fields())
+    once!(SchemaRef, { with_version(UnitScore::fields()) })
 }
 
 /// Every table, by the name of its folder under `OUT` (and its file in `schemas/`).

@@ -6,7 +6,9 @@
 //! those a byte at a time; this reader skips runs of spaces eight bytes at a
 //! time and validates skipped values without building them, so the whole
 //! file is still checked against the JSON grammar (RFC 8259), including a
-//! nesting limit of [`MAX_DEPTH`]. The input must already be valid UTF-8.
+//! nesting limit of [`MAX_DEPTH`]. It reads bytes and checks UTF-8 inside
+//! strings (outside them the grammar admits only ASCII), so a text read to
+//! its end is valid UTF-8 without a separate pass over the file.
 //!
 //! Does it earn its place? Measured on the whole json_2.1.0 (7,726 files,
 //! 1.34 GB in memory, one thread, best of 5, release; `cargo run --release
@@ -38,6 +40,10 @@ use std::borrow::Cow;
 
 /// Deepest accepted nesting of arrays and objects (serde_json's limit).
 pub const MAX_DEPTH: usize = 128;
+
+/// The error past [`MAX_DEPTH`].
+const TOO_DEEP: &str = "nesting deeper than 128";
+const _: () = assert!(MAX_DEPTH == 128);
 
 /// What went wrong, and where.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -105,13 +111,169 @@ pub struct Reader<'a> {
     depth: usize,
 }
 
+/// A syntax error found by the scanning functions: byte offset and message.
+type Scan<T> = std::result::Result<T, (usize, &'static str)>;
+
 const SPACES: u64 = 0x2020_2020_2020_2020;
 
+/// The eight bytes at `i`, little-endian, when there are eight.
+#[inline(always)]
+fn load(b: &[u8], i: usize) -> Option<u64> {
+    b.get(i..i + 8)
+        .map(|s| u64::from_le_bytes(s.try_into().expect("8 bytes")))
+}
+
+/// The index after the white space at `i`. Pretty-printed files are mostly
+/// a newline and a run of spaces: spaces go eight bytes at a time.
+#[inline(always)]
+fn ws_at(b: &[u8], mut i: usize) -> usize {
+    loop {
+        match b.get(i) {
+            Some(b' ') => {
+                i += 1;
+                while let Some(w) = load(b, i) {
+                    let x = w ^ SPACES;
+                    if x != 0 {
+                        i += (x.trailing_zeros() / 8) as usize;
+                        break;
+                    }
+                    i += 8;
+                }
+            }
+            Some(b'\n' | b'\t' | b'\r') => i += 1,
+            _ => return i,
+        }
+    }
+}
+
+/// The index after the run of ASCII digits at `i` (a byte loop: the
+/// numbers here are short, and eight-byte steps measured slower).
+#[inline(always)]
+fn digits_at(b: &[u8], mut i: usize) -> usize {
+    while matches!(b.get(i), Some(b'0'..=b'9')) {
+        i += 1;
+    }
+    i
+}
+
+/// The index after the number token at `i`, its grammar checked.
+#[inline]
+fn number_end(b: &[u8], mut i: usize) -> Scan<usize> {
+    if b.get(i) == Some(&b'-') {
+        i += 1;
+    }
+    match b.get(i) {
+        Some(b'0') => i += 1,
+        Some(b'1'..=b'9') => i = digits_at(b, i + 1),
+        _ => return Err((i, "invalid number")),
+    }
+    if b.get(i) == Some(&b'.') {
+        i += 1;
+        if !matches!(b.get(i), Some(b'0'..=b'9')) {
+            return Err((i, "invalid number: digit expected after '.'"));
+        }
+        i = digits_at(b, i + 1);
+    }
+    if matches!(b.get(i), Some(b'e' | b'E')) {
+        i += 1;
+        if matches!(b.get(i), Some(b'+' | b'-')) {
+            i += 1;
+        }
+        if !matches!(b.get(i), Some(b'0'..=b'9')) {
+            return Err((i, "invalid number: digit expected in exponent"));
+        }
+        i = digits_at(b, i + 1);
+    }
+    Ok(i)
+}
+
+/// Checks the escape at `i` (a backslash); returns the index after it and
+/// the code unit it stands for.
+fn escape_at(b: &[u8], i: usize) -> Scan<(usize, u32)> {
+    let unit = match b.get(i + 1) {
+        Some(b'"') => b'"' as u32,
+        Some(b'\\') => b'\\' as u32,
+        Some(b'/') => b'/' as u32,
+        Some(b'b') => 0x08,
+        Some(b'f') => 0x0c,
+        Some(b'n') => b'\n' as u32,
+        Some(b'r') => b'\r' as u32,
+        Some(b't') => b'\t' as u32,
+        Some(b'u') => {
+            let hex = b
+                .get(i + 2..i + 6)
+                .filter(|h| h.iter().all(u8::is_ascii_hexdigit));
+            return match hex {
+                Some(h) => {
+                    let v = h
+                        .iter()
+                        .fold(0, |v, c| (v << 4) | (*c as char).to_digit(16).expect("hex"));
+                    Ok((i + 6, v))
+                }
+                None => Err((i, "invalid \\u escape")),
+            };
+        }
+        _ => return Err((i, "invalid escape")),
+    };
+    Ok((i + 2, unit))
+}
+
+/// The index after the UTF-8 character whose first byte (non-ASCII) is at
+/// `i`, checked.
+#[cold]
+fn utf8_char_end(b: &[u8], i: usize) -> Scan<usize> {
+    let len = match b[i] {
+        0xC2..=0xDF => 2,
+        0xE0..=0xEF => 3,
+        0xF0..=0xF4 => 4,
+        _ => return Err((i, "invalid UTF-8 in string")),
+    };
+    match b.get(i..i + len).map(std::str::from_utf8) {
+        Some(Ok(_)) => Ok(i + len),
+        _ => Err((i, "invalid UTF-8 in string")),
+    }
+}
+
+/// The index of the first byte at or after `i` that ends or interrupts a
+/// plain run of string text: a quote, a backslash, a control character or
+/// (with `high`) a non-ASCII byte. A byte loop: the strings here are short,
+/// and eight-byte steps measured slower.
+#[inline(always)]
+fn string_run_end(b: &[u8], mut i: usize, high: bool) -> usize {
+    while let Some(&c) = b.get(i) {
+        if c == b'"' || c == b'\\' || c < 0x20 || (high && c >= 0x80) {
+            break;
+        }
+        i += 1;
+    }
+    i
+}
+
+/// The index after the string whose opening quote is at `i`: escapes,
+/// control characters and UTF-8 checked.
+#[inline]
+fn string_end(b: &[u8], i: usize) -> Scan<usize> {
+    let mut i = i + 1;
+    loop {
+        i = string_run_end(b, i, true);
+        match b.get(i) {
+            Some(b'"') => return Ok(i + 1),
+            Some(b'\\') => i = escape_at(b, i)?.0,
+            Some(c) if *c < 0x20 => return Err((i, "control character in string")),
+            Some(c) if *c >= 0x80 => i = utf8_char_end(b, i)?,
+            Some(_) => i += 1,
+            None => return Err((i, "unterminated string")),
+        }
+    }
+}
+
 impl<'a> Reader<'a> {
-    /// A reader at the start of `text`.
-    pub fn new(text: &'a str) -> Self {
+    /// A reader at the start of `text` (a `str` or bytes: the reader checks
+    /// UTF-8 inside strings, and the grammar admits no other non-ASCII
+    /// byte, so a text read to its end is valid UTF-8).
+    pub fn new<T: AsRef<[u8]> + ?Sized>(text: &'a T) -> Self {
         Reader {
-            b: text.as_bytes(),
+            b: text.as_ref(),
             i: 0,
             depth: 0,
         }
@@ -124,29 +286,25 @@ impl<'a> Reader<'a> {
         })
     }
 
-    /// Skips white space; runs of spaces go eight bytes at a time.
-    #[inline]
-    fn ws(&mut self) {
-        let b = self.b;
-        loop {
-            match b.get(self.i) {
-                Some(b' ') => {
-                    self.i += 1;
-                    while self.i + 8 <= b.len() {
-                        let w =
-                            u64::from_le_bytes(b[self.i..self.i + 8].try_into().expect("8 bytes"));
-                        let x = w ^ SPACES;
-                        if x != 0 {
-                            self.i += (x.trailing_zeros() / 8) as usize;
-                            break;
-                        }
-                        self.i += 8;
-                    }
-                }
-                Some(b'\n' | b'\t' | b'\r') => self.i += 1,
-                _ => return,
+    /// Moves to `r`'s index, or fails there.
+    #[inline(always)]
+    fn to(&mut self, r: Scan<usize>) -> Result<()> {
+        match r {
+            Ok(i) => {
+                self.i = i;
+                Ok(())
+            }
+            Err((pos, msg)) => {
+                self.i = pos;
+                self.syntax(msg)
             }
         }
+    }
+
+    /// Skips white space.
+    #[inline(always)]
+    fn ws(&mut self) {
+        self.i = ws_at(self.b, self.i);
     }
 
     /// The kind of the next value (after white space), without consuming it.
@@ -189,7 +347,7 @@ impl<'a> Reader<'a> {
     fn enter(&mut self) -> Result<()> {
         self.depth += 1;
         if self.depth > MAX_DEPTH {
-            return self.syntax(format!("nesting deeper than {MAX_DEPTH}"));
+            return self.syntax(TOO_DEEP);
         }
         Ok(())
     }
@@ -323,203 +481,16 @@ impl<'a> Reader<'a> {
     /// the nesting limit is the width of the stack.
     pub fn skip(&mut self) -> Result<()> {
         const _: () = assert!(MAX_DEPTH <= 128);
-        let base = self.depth;
-        let mut stack: u128 = 0;
-        let mut open = 0usize;
-        loop {
-            // A value.
-            self.ws();
-            match self.b.get(self.i) {
-                Some(b'"') => self.skip_string()?,
-                Some(b'-' | b'0'..=b'9') => self.skip_number()?,
-                Some(b'[' | b'{') => {
-                    let is_obj = self.b[self.i] == b'{';
-                    if base + open + 1 > MAX_DEPTH {
-                        return self.syntax(format!("nesting deeper than {MAX_DEPTH}"));
-                    }
-                    stack = (stack << 1) | is_obj as u128;
-                    open += 1;
-                    self.i += 1;
-                    self.ws();
-                    let close = if is_obj { b'}' } else { b']' };
-                    if self.b.get(self.i) == Some(&close) {
-                        self.i += 1;
-                        stack >>= 1;
-                        open -= 1;
-                    } else if is_obj {
-                        self.key()?;
-                        continue;
-                    } else {
-                        continue;
-                    }
-                }
-                Some(b't') if self.b[self.i..].starts_with(b"true") => self.i += 4,
-                Some(b'f') if self.b[self.i..].starts_with(b"false") => self.i += 5,
-                Some(b'n') if self.b[self.i..].starts_with(b"null") => self.i += 4,
-                Some(_) => return self.syntax("expected a value"),
-                None => return self.syntax("unexpected end of input, expected a value"),
-            }
-            // After a value: close containers or move to the next element.
-            loop {
-                if open == 0 {
-                    return Ok(());
-                }
-                self.ws();
-                let is_obj = stack & 1 == 1;
-                match self.b.get(self.i) {
-                    Some(b',') => {
-                        self.i += 1;
-                        if is_obj {
-                            self.ws();
-                            self.key()?;
-                        }
-                        break;
-                    }
-                    Some(b'}') if is_obj => {}
-                    Some(b']') if !is_obj => {}
-                    _ if is_obj => return self.syntax("expected ',' or '}'"),
-                    _ => return self.syntax("expected ',' or ']'"),
-                }
-                self.i += 1;
-                stack >>= 1;
-                open -= 1;
-            }
-        }
-    }
-
-    /// Skips an object key and its colon (cursor at the key).
-    #[inline]
-    fn key(&mut self) -> Result<()> {
-        if self.b.get(self.i) != Some(&b'"') {
-            return self.syntax("expected a string key");
-        }
-        self.skip_string()?;
-        self.ws();
-        if self.b.get(self.i) != Some(&b':') {
-            return self.syntax("expected ':'");
-        }
-        self.i += 1;
-        Ok(())
+        let r = skip_at(self.b, self.i, self.depth);
+        self.to(r)
     }
 
     /// Consumes a number token (at the cursor) and returns its text.
     fn number_raw(&mut self) -> Result<&'a str> {
         let start = self.i;
-        self.skip_number()?;
+        self.to(number_end(self.b, start))?;
         // The token is ASCII, so this slice is valid UTF-8.
         Ok(std::str::from_utf8(&self.b[start..self.i]).expect("ASCII number"))
-    }
-
-    /// Consumes a number token (at the cursor), checking its grammar.
-    #[inline]
-    fn skip_number(&mut self) -> Result<()> {
-        let b = self.b;
-        let mut i = self.i;
-        if b.get(i) == Some(&b'-') {
-            i += 1;
-        }
-        match b.get(i) {
-            Some(b'0') => i += 1,
-            Some(b'1'..=b'9') => {
-                i += 1;
-                while matches!(b.get(i), Some(b'0'..=b'9')) {
-                    i += 1;
-                }
-            }
-            _ => {
-                self.i = i;
-                return self.syntax("invalid number");
-            }
-        }
-        if b.get(i) == Some(&b'.') {
-            i += 1;
-            if !matches!(b.get(i), Some(b'0'..=b'9')) {
-                self.i = i;
-                return self.syntax("invalid number: digit expected after '.'");
-            }
-            while matches!(b.get(i), Some(b'0'..=b'9')) {
-                i += 1;
-            }
-        }
-        if matches!(b.get(i), Some(b'e' | b'E')) {
-            i += 1;
-            if matches!(b.get(i), Some(b'+' | b'-')) {
-                i += 1;
-            }
-            if !matches!(b.get(i), Some(b'0'..=b'9')) {
-                self.i = i;
-                return self.syntax("invalid number: digit expected in exponent");
-            }
-            while matches!(b.get(i), Some(b'0'..=b'9')) {
-                i += 1;
-            }
-        }
-        self.i = i;
-        Ok(())
-    }
-
-    /// Skips a string (cursor on its opening quote), checking escapes and
-    /// that no raw control character appears.
-    fn skip_string(&mut self) -> Result<()> {
-        let b = self.b;
-        let mut i = self.i + 1;
-        loop {
-            match b.get(i) {
-                Some(b'"') => {
-                    self.i = i + 1;
-                    return Ok(());
-                }
-                Some(b'\\') => {
-                    i = self.escape(i)?.0;
-                }
-                Some(c) if *c < 0x20 => {
-                    self.i = i;
-                    return self.syntax("control character in string");
-                }
-                Some(_) => i += 1,
-                None => {
-                    self.i = i;
-                    return self.syntax("unterminated string");
-                }
-            }
-        }
-    }
-
-    /// Checks the escape at `i` (a backslash); returns the index after it
-    /// and the code unit it stands for.
-    fn escape(&mut self, i: usize) -> Result<(usize, u32)> {
-        let b = self.b;
-        let unit = match b.get(i + 1) {
-            Some(b'"') => b'"' as u32,
-            Some(b'\\') => b'\\' as u32,
-            Some(b'/') => b'/' as u32,
-            Some(b'b') => 0x08,
-            Some(b'f') => 0x0c,
-            Some(b'n') => b'\n' as u32,
-            Some(b'r') => b'\r' as u32,
-            Some(b't') => b'\t' as u32,
-            Some(b'u') => {
-                let hex = b
-                    .get(i + 2..i + 6)
-                    .and_then(|h| std::str::from_utf8(h).ok());
-                match hex.and_then(|h| {
-                    u32::from_str_radix(h, 16)
-                        .ok()
-                        .filter(|_| h.bytes().all(|c| c.is_ascii_hexdigit()))
-                }) {
-                    Some(v) => return Ok((i + 6, v)),
-                    None => {
-                        self.i = i;
-                        return self.syntax("invalid \\u escape");
-                    }
-                }
-            }
-            _ => {
-                self.i = i;
-                return self.syntax("invalid escape");
-            }
-        };
-        Ok((i + 2, unit))
     }
 
     /// Reads a string (cursor on its opening quote), borrowing it when it
@@ -527,29 +498,29 @@ impl<'a> Reader<'a> {
     fn string_raw(&mut self) -> Result<Cow<'a, str>> {
         let b = self.b;
         let start = self.i + 1;
-        let mut i = start;
-        loop {
-            match b.get(i) {
-                Some(b'"') => {
-                    self.i = i + 1;
-                    // Quotes are ASCII, so the slice is on char boundaries.
-                    return Ok(Cow::Borrowed(
-                        std::str::from_utf8(&b[start..i]).expect("UTF-8 input"),
-                    ));
-                }
-                Some(b'\\') => break,
-                Some(c) if *c < 0x20 => {
-                    self.i = i;
-                    return self.syntax("control character in string");
-                }
-                Some(_) => i += 1,
-                None => {
-                    self.i = i;
-                    return self.syntax("unterminated string");
-                }
+        let mut i = string_run_end(b, start, false);
+        let utf8 = |i: usize, run: &'a [u8]| -> Result<&'a str> {
+            std::str::from_utf8(run).map_err(|e| JsonError::Syntax {
+                pos: i + e.valid_up_to(),
+                msg: "invalid UTF-8 in string".into(),
+            })
+        };
+        match b.get(i) {
+            Some(b'"') => {
+                self.i = i + 1;
+                return Ok(Cow::Borrowed(utf8(start, &b[start..i])?));
+            }
+            Some(b'\\') => {}
+            Some(_) => {
+                self.i = i;
+                return self.syntax("control character in string");
+            }
+            None => {
+                self.i = i;
+                return self.syntax("unterminated string");
             }
         }
-        let mut out = String::from(std::str::from_utf8(&b[start..i]).expect("UTF-8 input"));
+        let mut out = String::from(utf8(start, &b[start..i])?);
         loop {
             match b.get(i) {
                 Some(b'"') => {
@@ -591,10 +562,8 @@ impl<'a> Reader<'a> {
                 }
                 Some(_) => {
                     let run = i;
-                    while matches!(b.get(i), Some(c) if *c != b'"' && *c != b'\\' && *c >= 0x20) {
-                        i += 1;
-                    }
-                    out.push_str(std::str::from_utf8(&b[run..i]).expect("UTF-8 input"));
+                    i = string_run_end(b, i, false);
+                    out.push_str(utf8(run, &b[run..i])?);
                 }
                 None => {
                     self.i = i;
@@ -603,11 +572,96 @@ impl<'a> Reader<'a> {
             }
         }
     }
+
+    /// [`escape_at`] at `i`, its error at the reader.
+    fn escape(&mut self, i: usize) -> Result<(usize, u32)> {
+        escape_at(self.b, i).map_err(|(pos, msg)| JsonError::Syntax {
+            pos,
+            msg: msg.into(),
+        })
+    }
+}
+
+/// The index after the value at `i` (white space first), its grammar
+/// checked, with `depth` containers already open.
+fn skip_at(b: &[u8], mut i: usize, depth: usize) -> Scan<usize> {
+    let mut stack: u128 = 0;
+    let mut open = 0usize;
+    loop {
+        // A value.
+        i = ws_at(b, i);
+        match b.get(i) {
+            Some(b'"') => i = string_end(b, i)?,
+            Some(b'-' | b'0'..=b'9') => i = number_end(b, i)?,
+            Some(&c @ (b'[' | b'{')) => {
+                let is_obj = c == b'{';
+                if depth + open + 1 > MAX_DEPTH {
+                    return Err((i, TOO_DEEP));
+                }
+                stack = (stack << 1) | is_obj as u128;
+                open += 1;
+                i = ws_at(b, i + 1);
+                let close = if is_obj { b'}' } else { b']' };
+                if b.get(i) == Some(&close) {
+                    i += 1;
+                    stack >>= 1;
+                    open -= 1;
+                } else if is_obj {
+                    i = key_end(b, i)?;
+                    continue;
+                } else {
+                    continue;
+                }
+            }
+            Some(b't') if b[i..].starts_with(b"true") => i += 4,
+            Some(b'f') if b[i..].starts_with(b"false") => i += 5,
+            Some(b'n') if b[i..].starts_with(b"null") => i += 4,
+            Some(_) => return Err((i, "expected a value")),
+            None => return Err((i, "unexpected end of input, expected a value")),
+        }
+        // After a value: close containers or move to the next element.
+        loop {
+            if open == 0 {
+                return Ok(i);
+            }
+            i = ws_at(b, i);
+            let is_obj = stack & 1 == 1;
+            match b.get(i) {
+                Some(b',') => {
+                    i += 1;
+                    if is_obj {
+                        i = key_end(b, ws_at(b, i))?;
+                    }
+                    break;
+                }
+                Some(b'}') if is_obj => {}
+                Some(b']') if !is_obj => {}
+                _ if is_obj => return Err((i, "expected ',' or '}'")),
+                _ => return Err((i, "expected ',' or ']'")),
+            }
+            i += 1;
+            stack >>= 1;
+            open -= 1;
+        }
+    }
+}
+
+/// The index after an object key and its colon (`i` at the key).
+#[inline]
+fn key_end(b: &[u8], i: usize) -> Scan<usize> {
+    if b.get(i) != Some(&b'"') {
+        return Err((i, "expected a string key"));
+    }
+    let i = ws_at(b, string_end(b, i)?);
+    if b.get(i) != Some(&b':') {
+        return Err((i, "expected ':'"));
+    }
+    Ok(i + 1)
 }
 
 /// Checks that `text` is one JSON value (for telling a type error from a
 /// syntax error further on).
-pub fn validate(text: &str) -> Result<()> {
+pub fn validate<T: AsRef<[u8]> + ?Sized>(text: &T) -> Result<()> {
     let mut r = Reader::new(text);
     r.skip()?;
     r.end()
@@ -730,6 +784,32 @@ mod tests {
             "{:?}",
             &disagreements[..disagreements.len().min(3)]
         );
+    }
+
+    #[test]
+    fn bytes_are_judged_like_utf8_then_json() {
+        // Over bytes, a text is accepted exactly when it is UTF-8 and JSON:
+        // every byte sequence of up to two bytes, in a key, in a value and
+        // outside strings.
+        let mut cases = Vec::new();
+        for a in 0..=255u8 {
+            cases.push(vec![a]);
+            for b in [0x80, 0xa0, 0xbf, 0xc3, 0x22, 0x41] {
+                cases.push(vec![a, b]);
+            }
+        }
+        for c in &cases {
+            for (pre, post) in [
+                (&b"{\""[..], &b"\": 1}"[..]),
+                (b"[\"", b"\"]"),
+                (b"[1, ", b"]"),
+            ] {
+                let text = [pre, c, post].concat();
+                let want = std::str::from_utf8(&text)
+                    .is_ok_and(|t| serde_json::from_str::<serde_json::Value>(t).is_ok());
+                assert_eq!(validate(&text[..]).is_ok(), want, "{text:?}");
+            }
+        }
     }
 
     #[test]

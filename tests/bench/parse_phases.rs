@@ -3,7 +3,8 @@
 //! `traj::parse`, the labels stage's parse with its validation) against
 //! serde derive into the same fields (borrowed strings, `IgnoredAny` for
 //! what is not read) with serde_json and with sonic-rs:
-//! `cargo run --release --example parse_phases -- DATA_ROOT`.
+//! `cargo run --release --example parse_phases -- DATA_ROOT`
+//! (`--ours`: only the hand-written reader, best of 5, for quick turns).
 use std::borrow::Cow;
 use std::time::Instant;
 
@@ -132,8 +133,19 @@ struct Ann<'a> {
 fn main() {
     let root = std::env::args()
         .nth(1)
-        .expect("usage: parse_phases DATA_ROOT");
+        .expect("usage: parse_phases DATA_ROOT [--ours]");
+    let ours_only = std::env::args().nth(2).as_deref() == Some("--ours");
     let refs = alfred_prep::alfred::source::list_episodes(root.as_ref(), None).expect("list");
+    // Best of 5 (timings on a shared machine drift).
+    let best = |f: &dyn Fn() -> usize| {
+        (0..5)
+            .map(|_| {
+                let t = Instant::now();
+                let n = f();
+                (t.elapsed().as_secs_f64(), n)
+            })
+            .fold((f64::MAX, 0), |a, b| if b.0 < a.0 { b } else { a })
+    };
     let t = Instant::now();
     let files: Vec<Vec<u8>> = refs
         .iter()
@@ -152,6 +164,26 @@ fn main() {
         .filter(|f| std::str::from_utf8(f).is_ok())
         .count();
     println!("utf8 {ok}: {:.3} s", t.elapsed().as_secs_f64());
+    if ours_only {
+        let (v, n) = best(&|| {
+            files
+                .iter()
+                .filter(|f| {
+                    alfred_prep::alfred::json::validate(std::str::from_utf8(f).expect("utf8"))
+                        .is_ok()
+                })
+                .count()
+        });
+        println!("best of 5: json::validate {n}: {v:.3} s");
+        let (p, n) = best(&|| {
+            files
+                .iter()
+                .filter(|f| alfred_prep::alfred::traj::parse(f).is_ok())
+                .count()
+        });
+        println!("best of 5: traj::parse {n}: {p:.3} s");
+        return;
+    }
     let t = Instant::now();
     let n = files
         .iter()
@@ -172,16 +204,6 @@ fn main() {
         .filter(|f| alfred_prep::alfred::traj::parse(f).is_ok())
         .count();
     println!("traj::parse {n}: {:.3} s", t.elapsed().as_secs_f64());
-    // Best of 5 for the three readers of the same fields.
-    let best = |f: &dyn Fn() -> usize| {
-        (0..5)
-            .map(|_| {
-                let t = Instant::now();
-                let n = f();
-                (t.elapsed().as_secs_f64(), n)
-            })
-            .fold((f64::MAX, 0), |a, b| if b.0 < a.0 { b } else { a })
-    };
     let (ours, n) = best(&|| {
         files
             .iter()

@@ -242,7 +242,7 @@ pub fn check_horizon(name: &str, h: f64) -> Result<i32, Rejection> {
 /// A type error stops reading at the first bad field, which can hide
 /// broken syntax further on: the whole text is then validated as plain JSON
 /// to tell "not JSON" from "JSON with a bad field".
-fn json_rejection(e: JsonError, text: &str) -> Rejection {
+fn json_rejection(e: JsonError, text: &[u8]) -> Rejection {
     match e {
         JsonError::Syntax { .. } => Rejection::new(Reason::InvalidJson, e.to_string()),
         JsonError::Type { .. } => match json::validate(text) {
@@ -266,13 +266,18 @@ pub fn parse_full(bytes: &[u8]) -> Result<Parsed, Rejection> {
 }
 
 fn parse_with(bytes: &[u8], full: bool) -> Result<Parsed, Rejection> {
-    let text = std::str::from_utf8(bytes).map_err(|e| {
-        Rejection::new(
+    // The reader checks UTF-8 inside strings and the grammar admits no other
+    // non-ASCII byte, so a file read to its end is valid UTF-8. A file that
+    // fails is checked whole first: one that is not UTF-8 is `invalid_utf8`
+    // whatever else is wrong with it, as if checked before reading.
+    let text = bytes;
+    let raw = read_traj(text, full).map_err(|e| match std::str::from_utf8(bytes) {
+        Err(e) => Rejection::new(
             Reason::InvalidUtf8,
             format!("invalid UTF-8 at byte {}", e.valid_up_to()),
-        )
+        ),
+        Ok(_) => json_rejection(e, text),
     })?;
-    let raw = read_traj(text, full).map_err(|e| json_rejection(e, text))?;
     let field = |v: Option<String>, name: &str| need(v, name).map_err(|e| json_rejection(e, text));
     let task_id = field(raw.task_id, "task_id")?;
     if !valid_task_id(&task_id) {
@@ -541,6 +546,34 @@ mod tests {
         let mut bad_utf8 = ok.clone().into_bytes();
         bad_utf8[40] = 0xff;
         assert_eq!(parse(&bad_utf8).unwrap_err().reason, Reason::InvalidUtf8);
+        // UTF-8 is checked inside the strings the reader reads and those it
+        // skips, outside strings by the grammar, and the message is the
+        // whole-file check's, whatever else is wrong with the file.
+        let with = |at: &str, bytes: &[u8]| {
+            let (a, b) = ok.split_once(at).expect("marker");
+            [a.as_bytes(), at.as_bytes(), bytes, b.as_bytes()].concat()
+        };
+        for bytes in [
+            &b"\xff"[..],
+            b"\xc0\x80",
+            b"\xed\xa0\x80",
+            b"\xe2\x82",
+            b"\xf4\x90\x80\x80",
+        ] {
+            for at in ["\"do it", "\"x", "\"images\": [", "\"trial_1"] {
+                let text = with(at, bytes);
+                let e = parse(&text).unwrap_err();
+                let want = std::str::from_utf8(&text).unwrap_err().valid_up_to();
+                assert_eq!(e.reason, Reason::InvalidUtf8, "{bytes:?} after {at}");
+                assert_eq!(e.detail, format!("invalid UTF-8 at byte {want}"));
+            }
+        }
+        for good in ["é", "€", "😀"] {
+            for at in ["\"do it", "\"x"] {
+                let text = with(at, good.as_bytes());
+                assert!(parse(&text).is_ok(), "{good} after {at}");
+            }
+        }
         let deep = format!("{}{}", "[".repeat(200), "]".repeat(200));
         let nested = ok.replace("[{\"x\": [1, 2, [3]]}]", &deep);
         assert_eq!(reason(&nested), Reason::InvalidJson);

@@ -126,7 +126,7 @@ fn action_of(r: &mut Reader, what: &str) -> json::Result<(Option<String>, Option
 
 /// Reads the fields the stages need from the whole text (`full`: also the
 /// scene's objects and the interactions' boxes).
-pub(super) fn read_traj(text: &str, full: bool) -> json::Result<RawTraj> {
+pub(super) fn read_traj(text: &[u8], full: bool) -> json::Result<RawTraj> {
     let mut r = Reader::new(text);
     let mut t = RawTraj::default();
     r.object("traj_data", |r, k| {
