@@ -111,6 +111,13 @@ pub struct Reader<'a> {
     depth: usize,
 }
 
+/// A position of a [`Reader`] to come back to.
+#[derive(Debug, Clone, Copy)]
+pub struct Mark {
+    i: usize,
+    depth: usize,
+}
+
 /// A syntax error found by the scanning functions: byte offset and message.
 type Scan<T> = std::result::Result<T, (usize, &'static str)>;
 
@@ -430,6 +437,27 @@ impl<'a> Reader<'a> {
     pub fn string(&mut self, what: &str) -> Result<String> {
         self.expect_kind(Kind::String, what)?;
         Ok(self.string_raw()?.into_owned())
+    }
+
+    /// Where the reader is, for [`Reader::rewind`].
+    pub fn mark(&self) -> Mark {
+        Mark {
+            i: self.i,
+            depth: self.depth,
+        }
+    }
+
+    /// Goes back to `mark` (to skip a value whole after a type error
+    /// stopped reading inside it).
+    pub fn rewind(&mut self, mark: Mark) {
+        self.i = mark.i;
+        self.depth = mark.depth;
+    }
+
+    /// Checks that the next value is a string, without building it.
+    pub fn check_string(&mut self, what: &str) -> Result<()> {
+        self.expect_kind(Kind::String, what)?;
+        self.skip()
     }
 
     /// Reads a string or null.

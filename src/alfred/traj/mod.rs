@@ -627,6 +627,52 @@ mod tests {
     }
 
     #[test]
+    fn lite_parse_checks_object_poses_without_keeping_names() {
+        let with = |poses: &str| {
+            minimal("trial_1", LOW, HIGH).replace(
+                "\"horizon\": 30}",
+                &format!("\"horizon\": 30}}, \"object_poses\": [{poses}]"),
+            )
+        };
+        let good = with(r#"{"objectName": "Mug_1", "position": {"x": 1, "y": 2, "z": 3}}"#);
+        let Parsed::Episode(e) = parse_full(good.as_bytes()).unwrap() else {
+            panic!()
+        };
+        assert_eq!(e.object_poses.unwrap().unwrap()[0].object_name, "Mug_1");
+        assert!(matches!(parse(good.as_bytes()), Ok(Parsed::Episode(_))));
+        // A name that is not a string: an error kept for the panoramas
+        // (which reject the episode), never a rejection of the parse, and
+        // what follows it is still read.
+        let bad = with(r#"{"objectName": 5, "position": {"x": 1, "y": 2, "z": 3}}"#);
+        let Parsed::Episode(e) = parse_full(bad.as_bytes()).unwrap() else {
+            panic!()
+        };
+        assert!(e.object_poses.unwrap().unwrap_err().contains("objectName"));
+        assert_eq!(e.low.len(), 2);
+        assert!(matches!(parse(bad.as_bytes()), Ok(Parsed::Episode(_))));
+        // Broken syntax inside it is still invalid JSON.
+        let broken = with(r#"{"objectName": 5, "position": {"x": 1,, "y": 2}}"#);
+        assert_eq!(
+            parse(broken.as_bytes()).unwrap_err().reason,
+            Reason::InvalidJson
+        );
+        assert_eq!(
+            parse_full(broken.as_bytes()).unwrap_err().reason,
+            Reason::InvalidJson
+        );
+        // A coordinate beyond f64 rejects the episode in both.
+        let far = with(r#"{"objectName": "Mug_1", "position": {"x": 1e400, "y": 2, "z": 3}}"#);
+        assert_eq!(
+            parse(far.as_bytes()).unwrap_err().reason,
+            Reason::BadCoordinate
+        );
+        assert_eq!(
+            parse_full(far.as_bytes()).unwrap_err().reason,
+            Reason::BadCoordinate
+        );
+    }
+
+    #[test]
     fn no_plan_is_an_expected_skip() {
         let text = r#"{"task_id": "trial_T1", "scene": {"floor_plan": "FloorPlan5",
             "init_action": {"x": 0, "y": 0.9, "z": 0, "rotation": 0, "horizon": 30}},

@@ -68,13 +68,19 @@ fn xyz(r: &mut Reader, what: &str) -> json::Result<[f64; 3]> {
     }
 }
 
-fn object_poses(r: &mut Reader) -> json::Result<Vec<ObjectPose>> {
+/// `scene.object_poses`; without `names` (the lite parse, which only checks
+/// the coordinates) the names are checked to be strings but not kept.
+fn object_poses(r: &mut Reader, names: bool) -> json::Result<Vec<ObjectPose>> {
     let mut out = Vec::new();
     r.array("scene.object_poses", |r, i| {
         let (mut name, mut pos, mut rot) = (None, None, None);
         r.object("scene.object_poses[]", |r, k| {
             match k {
-                "objectName" => name = Some(r.string("scene.object_poses[].objectName")?),
+                "objectName" if names => name = Some(r.string("scene.object_poses[].objectName")?),
+                "objectName" => {
+                    r.check_string("scene.object_poses[].objectName")?;
+                    name = Some(String::new());
+                }
                 "position" => pos = Some(xyz(r, "scene.object_poses[].position")?),
                 "rotation" => rot = Some(xyz(r, "scene.object_poses[].rotation")?),
                 _ => r.skip()?,
@@ -133,7 +139,7 @@ pub(super) fn read_traj(text: &[u8], full: bool) -> json::Result<RawTraj> {
         match k {
             "task_id" => t.task_id = Some(r.string("task_id")?),
             "task_type" => t.task_type = Some(r.string("task_type")?),
-            "scene" => read_scene(r, &mut t)?,
+            "scene" => read_scene(r, &mut t, full)?,
             "plan" if r.peek()? == Kind::Null => r.skip()?,
             "plan" => t.plan = Some(read_plan(r, full)?),
             "pddl_params" if r.peek()? == Kind::Object => t.pddl = Some(read_pddl(r)?),
@@ -147,7 +153,7 @@ pub(super) fn read_traj(text: &[u8], full: bool) -> json::Result<RawTraj> {
 }
 
 /// `scene`: the floor plan, the initial pose and the objects.
-fn read_scene(r: &mut Reader, t: &mut RawTraj) -> json::Result<()> {
+fn read_scene(r: &mut Reader, t: &mut RawTraj, full: bool) -> json::Result<()> {
     r.object("scene", |r, k| {
         match k {
             "floor_plan" => t.floor_plan = Some(r.string("scene.floor_plan")?),
@@ -156,10 +162,17 @@ fn read_scene(r: &mut Reader, t: &mut RawTraj) -> json::Result<()> {
                 // error for them, not a rejection of the episode (its
                 // coordinates are checked for every stage, and the lite
                 // parse drops it after).
-                t.object_poses = Some(match object_poses(r) {
+                let mark = r.mark();
+                t.object_poses = Some(match object_poses(r, full) {
                     Ok(v) => Ok(v),
                     Err(e @ JsonError::Syntax { .. }) => return Err(e),
-                    Err(JsonError::Type { msg }) => Err(msg),
+                    Err(JsonError::Type { msg }) => {
+                        // The reader stopped inside the value: back to its
+                        // start, and over it whole (its syntax checked).
+                        r.rewind(mark);
+                        r.skip()?;
+                        Err(msg)
+                    }
                 });
             }
             "init_action" => t.init = Some(read_init(r)?),
