@@ -12,7 +12,7 @@ use crate::io::parquet::{OutputFile, ShardedWriter};
 use crate::io::{outdir::Staging, IoError};
 use crate::labels::tokens::{EpisodePanoramas, PanoramaTable};
 use crate::labels::{episode_labels, episode_row_batch, EpisodeLabels, EpisodeRow};
-use crate::pipeline::driver::{manifest_entry, publish, Read, Source};
+use crate::pipeline::driver::{manifest_entry, publish, Claimed, Read, Source};
 use crate::pipeline::report::RunReport;
 use crate::pipeline::shard;
 use crate::pipeline::stage::{Outcome, StageConfig, StageCtx};
@@ -294,56 +294,70 @@ pub fn run(cfg: &LabelsConfig, ctx: &StageCtx) -> Result<LabelsSummary, StageErr
     };
 
     let mut report = RunReport::default();
-    episodes.drive_joined(
-        &all,
-        ctx,
-        &mut report,
-        |r| read(r, &cfg.source),
-        |first| match (&mut panoramas, first) {
-            (Some(table), Parsed1::Label(ep, _)) => Some(table.episode(&ep.task_id)),
-            _ => None,
-        },
-        label,
-        |c, report| {
-            let row = match c.work {
-                Some(Work::Labelled(mut row, labels, missing_end)) => {
-                    let split = &c.episode.split;
-                    steps.write_episode(split, &labels.steps)?;
-                    subgoals.write_episode(split, &labels.subgoals)?;
-                    if let (Some(w), Some(b)) = (examples.as_mut(), &labels.examples) {
-                        w.write_episode(split, b)?;
-                    }
-                    if labels.usable_annotations == 0 {
-                        // Steps are written, but no annotation gives
-                        // subgoal (or example) rows.
-                        row.status = "high_descs_mismatch".into();
-                    }
-                    report.written += 1;
-                    report.quirk("missing_end", missing_end as u64);
-                    report.quirk("location_mismatch", labels.location_mismatches as u64);
-                    report.quirk("high_descs_mismatch", labels.high_descs_mismatches as u64);
-                    report.quirk("missing_panorama", labels.missing_panoramas as u64);
-                    *row
+    let sink = |c: Claimed<'_, Work>, report: &mut RunReport| {
+        let row = match c.work {
+            Some(Work::Labelled(mut row, labels, missing_end)) => {
+                let split = &c.episode.split;
+                steps.write_episode(split, &labels.steps)?;
+                subgoals.write_episode(split, &labels.subgoals)?;
+                if let (Some(w), Some(b)) = (examples.as_mut(), &labels.examples) {
+                    w.write_episode(split, b)?;
                 }
-                Some(Work::Failed(e)) => return Err(e.into()),
-                Some(Work::Skipped(Some(row))) => *row,
-                Some(Work::Skipped(None)) | None => EpisodeRow {
-                    split: c.episode.split.clone(),
-                    task_id: c.task_id.unwrap_or_else(|| c.episode.trial.clone()),
-                    ..EpisodeRow::default()
-                },
-            };
-            let row = match &c.rejection {
-                Some(e) => EpisodeRow {
-                    status: e.reason.as_str().into(),
-                    ..row
-                },
-                None => row,
-            };
-            episode_rows.write_episode(&c.episode.split, &episode_row_batch(&row)?)?;
-            Ok(())
-        },
-    )?;
+                if labels.usable_annotations == 0 {
+                    // Steps are written, but no annotation gives
+                    // subgoal (or example) rows.
+                    row.status = "high_descs_mismatch".into();
+                }
+                report.written += 1;
+                report.quirk("missing_end", missing_end as u64);
+                report.quirk("location_mismatch", labels.location_mismatches as u64);
+                report.quirk("high_descs_mismatch", labels.high_descs_mismatches as u64);
+                report.quirk("missing_panorama", labels.missing_panoramas as u64);
+                *row
+            }
+            Some(Work::Failed(e)) => return Err(e.into()),
+            Some(Work::Skipped(Some(row))) => *row,
+            Some(Work::Skipped(None)) | None => EpisodeRow {
+                split: c.episode.split.clone(),
+                task_id: c.task_id.unwrap_or_else(|| c.episode.trial.clone()),
+                ..EpisodeRow::default()
+            },
+        };
+        let row = match &c.rejection {
+            Some(e) => EpisodeRow {
+                status: e.reason.as_str().into(),
+                ..row
+            },
+            None => row,
+        };
+        episode_rows.write_episode(&c.episode.split, &episode_row_batch(&row)?)?;
+        Ok(())
+    };
+    match &mut panoramas {
+        // The merge join: read in parallel, join in path order, label in
+        // parallel.
+        Some(table) => episodes.drive_joined(
+            &all,
+            ctx,
+            &mut report,
+            |r| read(r, &cfg.source),
+            |first| match first {
+                Parsed1::Label(ep, _) => Some(table.episode(&ep.task_id)),
+                Parsed1::Done(_) => None,
+            },
+            label,
+            sink,
+        )?,
+        // Nothing to join: one parallel pass, each episode labelled right
+        // after it is read.
+        None => episodes.drive(
+            &all,
+            ctx,
+            &mut report,
+            |r| label(r, read(r, &cfg.source), None),
+            sink,
+        )?,
+    };
     if let Some(dir) = &cfg.panoramas {
         let unmatched = report.rejected.get("no_panorama").copied().unwrap_or(0);
         if unmatched > 0 && report.written == 0 {
