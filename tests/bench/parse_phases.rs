@@ -164,23 +164,23 @@ fn main() {
         .filter(|f| std::str::from_utf8(f).is_ok())
         .count();
     println!("utf8 {ok}: {:.3} s", t.elapsed().as_secs_f64());
+    // The reader over the bytes (it checks UTF-8 itself), and the parse.
+    let validate_all = || {
+        files
+            .iter()
+            .filter(|f| alfred_prep::alfred::json::validate(&f[..]).is_ok())
+            .count()
+    };
+    let parse_all = || {
+        files
+            .iter()
+            .filter(|f| alfred_prep::alfred::traj::parse(f).is_ok())
+            .count()
+    };
     if ours_only {
-        let (v, n) = best(&|| {
-            files
-                .iter()
-                .filter(|f| {
-                    alfred_prep::alfred::json::validate(std::str::from_utf8(f).expect("utf8"))
-                        .is_ok()
-                })
-                .count()
-        });
+        let (v, n) = best(&validate_all);
         println!("best of 5: json::validate {n}: {v:.3} s");
-        let (p, n) = best(&|| {
-            files
-                .iter()
-                .filter(|f| alfred_prep::alfred::traj::parse(f).is_ok())
-                .count()
-        });
+        let (p, n) = best(&parse_all);
         println!("best of 5: traj::parse {n}: {p:.3} s");
         return;
     }
@@ -191,25 +191,12 @@ fn main() {
         .count();
     println!("serde_json skip {n}: {:.3} s", t.elapsed().as_secs_f64());
     let t = Instant::now();
-    let n = files
-        .iter()
-        .filter(|f| {
-            alfred_prep::alfred::json::validate(std::str::from_utf8(f).expect("utf8")).is_ok()
-        })
-        .count();
+    let n = validate_all();
     println!("json::validate {n}: {:.3} s", t.elapsed().as_secs_f64());
     let t = Instant::now();
-    let n = files
-        .iter()
-        .filter(|f| alfred_prep::alfred::traj::parse(f).is_ok())
-        .count();
+    let n = parse_all();
     println!("traj::parse {n}: {:.3} s", t.elapsed().as_secs_f64());
-    let (ours, n) = best(&|| {
-        files
-            .iter()
-            .filter(|f| alfred_prep::alfred::traj::parse(f).is_ok())
-            .count()
-    });
+    let (ours, n) = best(&parse_all);
     println!("best of 5: traj::parse (hand-written reader + validation) {n}: {ours:.3} s");
     let (sj, n) = best(&|| {
         files
