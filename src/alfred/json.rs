@@ -359,12 +359,13 @@ impl<'a> Reader<'a> {
         Ok(())
     }
 
-    /// Reads an object, calling `f(reader, key)` for every member; `f` must
+    /// Reads an object, calling `f(reader, key)` for every member with the
+    /// key's bytes (decoded: escapes resolved, UTF-8 checked); `f` must
     /// consume the member's value (read it or [`Reader::skip`] it).
     pub fn object(
         &mut self,
         what: &str,
-        mut f: impl FnMut(&mut Self, &str) -> Result<()>,
+        mut f: impl FnMut(&mut Self, &[u8]) -> Result<()>,
     ) -> Result<()> {
         self.expect_kind(Kind::Object, what)?;
         self.enter()?;
@@ -380,7 +381,7 @@ impl<'a> Reader<'a> {
             if self.b.get(self.i) != Some(&b'"') {
                 return self.syntax("expected a string key");
             }
-            let key = self.string_raw()?;
+            let key = self.key_raw()?;
             self.ws();
             if self.b.get(self.i) != Some(&b':') {
                 return self.syntax("expected ':'");
@@ -599,6 +600,24 @@ impl<'a> Reader<'a> {
                 }
             }
         }
+    }
+
+    /// Reads an object key (cursor on its opening quote) as bytes: a plain
+    /// ASCII key, the common case, is borrowed as it stands (no conversion
+    /// to `str` per key); one with escapes or other text is read as any
+    /// string (decoded, UTF-8 checked).
+    fn key_raw(&mut self) -> Result<Cow<'a, [u8]>> {
+        let b = self.b;
+        let start = self.i + 1;
+        let end = string_run_end(b, start, true);
+        if b.get(end) == Some(&b'"') {
+            self.i = end + 1;
+            return Ok(Cow::Borrowed(&b[start..end]));
+        }
+        Ok(match self.string_raw()? {
+            Cow::Borrowed(s) => Cow::Borrowed(s.as_bytes()),
+            Cow::Owned(s) => Cow::Owned(s.into_bytes()),
+        })
     }
 
     /// [`escape_at`] at `i`, its error at the reader.
@@ -854,14 +873,14 @@ mod tests {
         let mut r = Reader::new(text);
         let mut seen = Vec::new();
         r.object("root", |r, k| {
-            seen.push(k.to_string());
+            seen.push(String::from_utf8(k.to_vec()).unwrap());
             match k {
-                "s" => assert_eq!(r.string("s")?, "a\nb"),
-                "n" => assert_eq!(r.i64("n")?, -2),
-                "f" => assert_eq!(r.f64("f")?, 0.475),
-                "b" => assert!(r.bool("b")?),
-                "z" => assert_eq!(r.opt_string("z")?, None),
-                "l" => {
+                b"s" => assert_eq!(r.string("s")?, "a\nb"),
+                b"n" => assert_eq!(r.i64("n")?, -2),
+                b"f" => assert_eq!(r.f64("f")?, 0.475),
+                b"b" => assert!(r.bool("b")?),
+                b"z" => assert_eq!(r.opt_string("z")?, None),
+                b"l" => {
                     let mut v = Vec::new();
                     r.array("l", |r, _| {
                         v.push(r.i64("l[]")?);
@@ -876,6 +895,20 @@ mod tests {
         .unwrap();
         r.end().unwrap();
         assert_eq!(seen, ["s", "n", "f", "b", "z", "l", "o"]);
+        // Keys are decoded before they are matched, and checked like any
+        // string.
+        let mut keys = Vec::new();
+        Reader::new(r#"{"\u0078": 1, "é": 2, "a\"b": 3}"#)
+            .object("root", |r, k| {
+                keys.push(k.to_vec());
+                r.skip()
+            })
+            .unwrap();
+        assert_eq!(keys, [&b"x"[..], "é".as_bytes(), b"a\"b"]);
+        let bad = [&b"{\"\xff\": 1}"[..], b"{\"\xc3\": 1}"];
+        for text in bad {
+            assert!(Reader::new(text).object("root", |r, _| r.skip()).is_err());
+        }
         let mut r = Reader::new(r#"{"a": [1]}"#);
         let e = r
             .object("root", |r, _| r.string("a").map(|_| ()))

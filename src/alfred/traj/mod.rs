@@ -560,7 +560,13 @@ mod tests {
             b"\xe2\x82",
             b"\xf4\x90\x80\x80",
         ] {
-            for at in ["\"do it", "\"x", "\"images\": [", "\"trial_1"] {
+            for at in [
+                "\"do it",
+                "\"x",
+                "\"images\": [",
+                "\"trial_1",
+                "\"task_desc",
+            ] {
                 let text = with(at, bytes);
                 let e = parse(&text).unwrap_err();
                 let want = std::str::from_utf8(&text).unwrap_err().valid_up_to();

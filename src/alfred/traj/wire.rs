@@ -54,9 +54,9 @@ fn xyz(r: &mut Reader, what: &str) -> json::Result<[f64; 3]> {
     let mut v = [None; 3];
     r.object(what, |r, k| {
         let i = match k {
-            "x" => 0,
-            "y" => 1,
-            "z" => 2,
+            b"x" => 0,
+            b"y" => 1,
+            b"z" => 2,
             _ => return r.skip(),
         };
         v[i] = Some(r.f64(what)?);
@@ -76,13 +76,13 @@ fn object_poses(r: &mut Reader, names: bool) -> json::Result<Vec<ObjectPose>> {
         let (mut name, mut pos, mut rot) = (None, None, None);
         r.object("scene.object_poses[]", |r, k| {
             match k {
-                "objectName" if names => name = Some(r.string("scene.object_poses[].objectName")?),
-                "objectName" => {
+                b"objectName" if names => name = Some(r.string("scene.object_poses[].objectName")?),
+                b"objectName" => {
                     r.check_string("scene.object_poses[].objectName")?;
                     name = Some(String::new());
                 }
-                "position" => pos = Some(xyz(r, "scene.object_poses[].position")?),
-                "rotation" => rot = Some(xyz(r, "scene.object_poses[].rotation")?),
+                b"position" => pos = Some(xyz(r, "scene.object_poses[].position")?),
+                b"rotation" => rot = Some(xyz(r, "scene.object_poses[].rotation")?),
                 _ => r.skip()?,
             }
             Ok(())
@@ -117,11 +117,11 @@ fn action_of(r: &mut Reader, what: &str) -> json::Result<(Option<String>, Option
     let mut action = None;
     let mut location = None;
     r.object(what, |r, k| match k {
-        "action" => {
+        b"action" => {
             action = Some(r.string(what)?);
             Ok(())
         }
-        "location" => {
+        b"location" => {
             location = r.opt_string(what)?;
             Ok(())
         }
@@ -137,13 +137,13 @@ pub(super) fn read_traj(text: &[u8], full: bool) -> json::Result<RawTraj> {
     let mut t = RawTraj::default();
     r.object("traj_data", |r, k| {
         match k {
-            "task_id" => t.task_id = Some(r.string("task_id")?),
-            "task_type" => t.task_type = Some(r.string("task_type")?),
-            "scene" => read_scene(r, &mut t, full)?,
-            "plan" if r.peek()? == Kind::Null => r.skip()?,
-            "plan" => t.plan = Some(read_plan(r, full)?),
-            "pddl_params" if r.peek()? == Kind::Object => t.pddl = Some(read_pddl(r)?),
-            "turk_annotations" => read_annotations(r, &mut t.anns)?,
+            b"task_id" => t.task_id = Some(r.string("task_id")?),
+            b"task_type" => t.task_type = Some(r.string("task_type")?),
+            b"scene" => read_scene(r, &mut t, full)?,
+            b"plan" if r.peek()? == Kind::Null => r.skip()?,
+            b"plan" => t.plan = Some(read_plan(r, full)?),
+            b"pddl_params" if r.peek()? == Kind::Object => t.pddl = Some(read_pddl(r)?),
+            b"turk_annotations" => read_annotations(r, &mut t.anns)?,
             _ => r.skip()?,
         }
         Ok(())
@@ -156,8 +156,8 @@ pub(super) fn read_traj(text: &[u8], full: bool) -> json::Result<RawTraj> {
 fn read_scene(r: &mut Reader, t: &mut RawTraj, full: bool) -> json::Result<()> {
     r.object("scene", |r, k| {
         match k {
-            "floor_plan" => t.floor_plan = Some(r.string("scene.floor_plan")?),
-            "object_poses" => {
+            b"floor_plan" => t.floor_plan = Some(r.string("scene.floor_plan")?),
+            b"object_poses" => {
                 // Only the panoramas need it: a bad value is kept as an
                 // error for them, not a rejection of the episode (its
                 // coordinates are checked for every stage, and the lite
@@ -175,7 +175,7 @@ fn read_scene(r: &mut Reader, t: &mut RawTraj, full: bool) -> json::Result<()> {
                     }
                 });
             }
-            "init_action" => t.init = Some(read_init(r)?),
+            b"init_action" => t.init = Some(read_init(r)?),
             _ => r.skip()?,
         }
         Ok(())
@@ -187,14 +187,14 @@ fn read_init(r: &mut Reader) -> json::Result<RawInit> {
     let mut ia = RawInit::default();
     r.object("scene.init_action", |r, k| {
         let slot = match k {
-            "x" => &mut ia.x,
-            "y" => &mut ia.y,
-            "z" => &mut ia.z,
-            "rotation" => &mut ia.rotation,
-            "horizon" => &mut ia.horizon,
+            b"x" => &mut ia.x,
+            b"y" => &mut ia.y,
+            b"z" => &mut ia.z,
+            b"rotation" => &mut ia.rotation,
+            b"horizon" => &mut ia.horizon,
             _ => return r.skip(),
         };
-        *slot = Some(r.f64(&format!("scene.init_action.{k}"))?);
+        *slot = Some(r.f64(&format!("scene.init_action.{}", String::from_utf8_lossy(k)))?);
         Ok(())
     })?;
     Ok(ia)
@@ -205,7 +205,7 @@ fn read_plan(r: &mut Reader, full: bool) -> json::Result<RawPlan> {
     let mut plan = RawPlan::default();
     r.object("plan", |r, k| {
         match k {
-            "high_pddl" => {
+            b"high_pddl" => {
                 let mut v = Vec::new();
                 r.array("plan.high_pddl", |r, _| {
                     v.push(read_high(r)?);
@@ -213,7 +213,7 @@ fn read_plan(r: &mut Reader, full: bool) -> json::Result<RawPlan> {
                 })?;
                 plan.high_pddl = Some(v);
             }
-            "low_actions" => {
+            b"low_actions" => {
                 let mut v = Vec::new();
                 r.array("plan.low_actions", |r, t| {
                     v.push(read_low(r, t, full)?);
@@ -233,10 +233,10 @@ fn read_high(r: &mut Reader) -> json::Result<RawHigh> {
     let mut h = RawHigh::default();
     r.object("plan.high_pddl[]", |r, k| {
         match k {
-            "discrete_action" => {
+            b"discrete_action" => {
                 h.discrete_action = action_of(r, "plan.high_pddl[].discrete_action")?.0
             }
-            "planner_action" => {
+            b"planner_action" => {
                 let (a, loc) = action_of(r, "plan.high_pddl[].planner_action")?;
                 h.planner_action = a;
                 h.location = loc;
@@ -255,13 +255,13 @@ fn read_low(r: &mut Reader, t: usize, full: bool) -> json::Result<RawLow> {
     let (mut object_id, mut receptacle_id, mut bbox) = (None, None, None);
     r.object("plan.low_actions[]", |r, k| {
         match k {
-            "high_idx" => high_idx = Some(r.i64("plan.low_actions[].high_idx")?),
-            "discrete_action" => r.object("plan.low_actions[].discrete_action", |r, k| {
+            b"high_idx" => high_idx = Some(r.i64("plan.low_actions[].high_idx")?),
+            b"discrete_action" => r.object("plan.low_actions[].discrete_action", |r, k| {
                 match k {
-                    "action" => {
+                    b"action" => {
                         action = Some(r.string("plan.low_actions[].discrete_action.action")?)
                     }
-                    "args" if full && r.peek()? == Kind::Object => {
+                    b"args" if full && r.peek()? == Kind::Object => {
                         if let Some(b) = read_bbox_args(r)? {
                             bbox = b;
                         }
@@ -270,10 +270,10 @@ fn read_low(r: &mut Reader, t: usize, full: bool) -> json::Result<RawLow> {
                 }
                 Ok(())
             })?,
-            "api_action" if r.peek()? == Kind::Object => r.object("api_action", |r, k| {
+            b"api_action" if r.peek()? == Kind::Object => r.object("api_action", |r, k| {
                 match (k, r.peek()?) {
-                    ("objectId", Kind::String) => object_id = Some(r.string("objectId")?),
-                    ("receptacleObjectId", Kind::String) => {
+                    (b"objectId", Kind::String) => object_id = Some(r.string("objectId")?),
+                    (b"receptacleObjectId", Kind::String) => {
                         receptacle_id = Some(r.string("receptacleObjectId")?)
                     }
                     _ => r.skip()?,
@@ -304,7 +304,7 @@ fn read_low(r: &mut Reader, t: usize, full: bool) -> json::Result<RawLow> {
 fn read_bbox_args(r: &mut Reader) -> json::Result<Option<Option<[i32; 4]>>> {
     let mut bbox = None;
     r.object("args", |r, k| {
-        if k != "bbox" || r.peek()? != Kind::Array {
+        if k != b"bbox" || r.peek()? != Kind::Array {
             return r.skip();
         }
         let mut b = Vec::with_capacity(4);
@@ -330,16 +330,16 @@ fn read_pddl(r: &mut Reader) -> json::Result<PddlParams> {
     let mut p = PddlParams::default();
     r.object("pddl_params", |r, k| {
         match (k, r.peek()?) {
-            ("object_sliced", Kind::Bool) => {
+            (b"object_sliced", Kind::Bool) => {
                 p.object_sliced = r.bool("pddl_params.object_sliced")?
             }
             (_, Kind::String) => {
                 let v = r.string("pddl_params")?;
                 match k {
-                    "object_target" => p.object_target = v,
-                    "parent_target" => p.parent_target = v,
-                    "toggle_target" => p.toggle_target = v,
-                    "mrecep_target" => p.mrecep_target = v,
+                    b"object_target" => p.object_target = v,
+                    b"parent_target" => p.parent_target = v,
+                    b"toggle_target" => p.toggle_target = v,
+                    b"mrecep_target" => p.mrecep_target = v,
                     _ => {}
                 }
             }
@@ -353,7 +353,7 @@ fn read_pddl(r: &mut Reader) -> json::Result<PddlParams> {
 /// `turk_annotations.anns` into `out` (left alone without `anns`).
 fn read_annotations(r: &mut Reader, out: &mut Option<Vec<Annotation>>) -> json::Result<()> {
     r.object("turk_annotations", |r, k| {
-        if k != "anns" {
+        if k != b"anns" {
             return r.skip();
         }
         let mut anns = Vec::new();
@@ -362,7 +362,7 @@ fn read_annotations(r: &mut Reader, out: &mut Option<Vec<Annotation>>) -> json::
             let mut task_desc = None;
             r.object("turk_annotations.anns[]", |r, k| {
                 match k {
-                    "high_descs" => {
+                    b"high_descs" => {
                         let mut v = Vec::new();
                         r.array("high_descs", |r, _| {
                             v.push(r.string("turk_annotations.anns[].high_descs[]")?);
@@ -370,7 +370,9 @@ fn read_annotations(r: &mut Reader, out: &mut Option<Vec<Annotation>>) -> json::
                         })?;
                         descs = Some(v);
                     }
-                    "task_desc" => task_desc = Some(r.string("turk_annotations.anns[].task_desc")?),
+                    b"task_desc" => {
+                        task_desc = Some(r.string("turk_annotations.anns[].task_desc")?)
+                    }
                     _ => r.skip()?,
                 }
                 Ok(())
