@@ -270,15 +270,17 @@ fn parse_with(bytes: &[u8], full: bool) -> Result<Parsed, Rejection> {
     // non-ASCII byte, so a file read to its end is valid UTF-8. A file that
     // fails is checked whole first: one that is not UTF-8 is `invalid_utf8`
     // whatever else is wrong with it, as if checked before reading.
-    let text = bytes;
-    let raw = read_traj(text, full).map_err(|e| match std::str::from_utf8(bytes) {
+    let raw = read_traj(bytes, full).map_err(|e| match std::str::from_utf8(bytes) {
         Err(e) => Rejection::new(
             Reason::InvalidUtf8,
             format!("invalid UTF-8 at byte {}", e.valid_up_to()),
         ),
-        Ok(_) => json_rejection(e, text),
+        Ok(_) => json_rejection(e, bytes),
     })?;
-    let field = |v: Option<String>, name: &str| need(v, name).map_err(|e| json_rejection(e, text));
+    // Read to its end, the file is JSON: from here a missing field is
+    // `bad_field` without looking for broken syntax again.
+    let bad_field = |e: JsonError| Rejection::new(Reason::BadField, e.to_string());
+    let field = |v: Option<String>, name: &str| need(v, name).map_err(bad_field);
     let task_id = field(raw.task_id, "task_id")?;
     if !valid_task_id(&task_id) {
         return Err(Rejection::new(
@@ -287,8 +289,8 @@ fn parse_with(bytes: &[u8], full: bool) -> Result<Parsed, Rejection> {
         ));
     }
     let floor_plan = field(raw.floor_plan, "scene.floor_plan")?;
-    let ia = need(raw.init, "scene.init_action").map_err(|e| json_rejection(e, text))?;
-    let num = |v: Option<f64>, name: &str| need(v, name).map_err(|e| json_rejection(e, text));
+    let ia = need(raw.init, "scene.init_action").map_err(bad_field)?;
+    let num = |v: Option<f64>, name: &str| need(v, name).map_err(bad_field);
     let (x, y, z) = (
         num(ia.x, "scene.init_action.x")?,
         num(ia.y, "scene.init_action.y")?,
@@ -298,7 +300,7 @@ fn parse_with(bytes: &[u8], full: bool) -> Result<Parsed, Rejection> {
         num(ia.rotation, "scene.init_action.rotation")?,
         num(ia.horizon, "scene.init_action.horizon")?,
     );
-    let anns = need(raw.anns, "turk_annotations.anns").map_err(|e| json_rejection(e, text))?;
+    let anns = need(raw.anns, "turk_annotations.anns").map_err(bad_field)?;
     check_coord("scene.init_action.x", x)?;
     check_coord("scene.init_action.y", y)?;
     check_coord("scene.init_action.z", z)?;
@@ -318,15 +320,15 @@ fn parse_with(bytes: &[u8], full: bool) -> Result<Parsed, Rejection> {
         });
     };
     let task_type = field(raw.task_type, "task_type")?;
-    let mut high = need(plan.high_pddl, "plan.high_pddl").map_err(|e| json_rejection(e, text))?;
-    let low_actions =
-        need(plan.low_actions, "plan.low_actions").map_err(|e| json_rejection(e, text))?;
+    let mut high = need(plan.high_pddl, "plan.high_pddl").map_err(bad_field)?;
+    let low_actions = need(plan.low_actions, "plan.low_actions").map_err(bad_field)?;
     for (k, h) in high.iter().enumerate() {
         if h.planner_action.is_none() || h.discrete_action.is_none() {
-            return Err(json_rejection(
-                JsonError::Type { msg: format!("plan.high_pddl[{k}]: missing planner_action.action or discrete_action.action") },
-                text,
-            ));
+            return Err(bad_field(JsonError::Type {
+                msg: format!(
+                    "plan.high_pddl[{k}]: missing planner_action.action or discrete_action.action"
+                ),
+            }));
         }
     }
     let has_end = high
@@ -586,6 +588,11 @@ mod tests {
         // A whole file that is a deep array is not JSON to the parser either.
         assert_eq!(reason(&deep), Reason::InvalidJson);
         assert_eq!(reason("[1]"), Reason::BadField);
+        // A field found missing after the whole file was read.
+        let no_plan_list = ok.replace("\"high_pddl\"", "\"high\"");
+        let e = parse(no_plan_list.as_bytes()).unwrap_err();
+        assert_eq!(e.reason, Reason::BadField);
+        assert_eq!(e.detail, "missing field `plan.high_pddl`");
         // A wrong type early does not hide broken syntax later.
         let broken = ok
             .replace("\"task_id\": \"trial_1\"", "\"task_id\": 5")

@@ -186,15 +186,15 @@ fn read_scene(r: &mut Reader, t: &mut RawTraj, full: bool) -> json::Result<()> {
 fn read_init(r: &mut Reader) -> json::Result<RawInit> {
     let mut ia = RawInit::default();
     r.object("scene.init_action", |r, k| {
-        let slot = match k {
-            b"x" => &mut ia.x,
-            b"y" => &mut ia.y,
-            b"z" => &mut ia.z,
-            b"rotation" => &mut ia.rotation,
-            b"horizon" => &mut ia.horizon,
+        let (slot, what) = match k {
+            b"x" => (&mut ia.x, "scene.init_action.x"),
+            b"y" => (&mut ia.y, "scene.init_action.y"),
+            b"z" => (&mut ia.z, "scene.init_action.z"),
+            b"rotation" => (&mut ia.rotation, "scene.init_action.rotation"),
+            b"horizon" => (&mut ia.horizon, "scene.init_action.horizon"),
             _ => return r.skip(),
         };
-        *slot = Some(r.f64(&format!("scene.init_action.{}", String::from_utf8_lossy(k)))?);
+        *slot = Some(r.f64(what)?);
         Ok(())
     })?;
     Ok(ia)
