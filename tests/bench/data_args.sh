@@ -1,6 +1,6 @@
 # Sourced by the bench scripts: DATA_ROOT [LAYOUTS] from the arguments or
-# ALFRED_DATA / ALFRED_LAYOUTS; set need_layouts=1 before sourcing to
-# require the layouts folder too.
+# ALFRED_DATA / ALFRED_LAYOUTS (set need_layouts=1 before sourcing to
+# require the layouts folder too), then the release build, as $bin.
 data=${1:-${ALFRED_DATA:-}}
 layouts=${2:-${ALFRED_LAYOUTS:-}}
 if [ ! -d "$data" ] || { [ "${need_layouts:-0}" = 1 ] && [ ! -d "$layouts" ]; }; then
@@ -11,3 +11,5 @@ if [ ! -d "$data" ] || { [ "${need_layouts:-0}" = 1 ] && [ ! -d "$layouts" ]; };
   fi
   exit 1
 fi
+cargo build --release --quiet
+bin=${CARGO_TARGET_DIR:-target}/release/alfred-prep

@@ -8,8 +8,6 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 need_layouts=1
 . tests/bench/data_args.sh
-cargo build --release --quiet
-bin=${CARGO_TARGET_DIR:-target}/release/alfred-prep
 tmp=$(mktemp -d)
 for p in expert truncate:3; do
   "$bin" rollouts --data "$data" --splits valid_seen,valid_unseen --policy "$p" --out "$tmp/${p%%:*}.jsonl" 2>/dev/null

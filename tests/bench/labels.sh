@@ -7,8 +7,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 . tests/bench/data_args.sh
-cargo build --release --quiet
-bin=${CARGO_TARGET_DIR:-target}/release/alfred-prep
 out=$(mktemp -d)
 episodes=$(find "$data" -name traj_data.json | wc -l)
 mb=$(du -sm --apparent-size "$data" | cut -f1)

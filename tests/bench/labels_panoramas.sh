@@ -13,8 +13,6 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 need_layouts=1
 . tests/bench/data_args.sh
-cargo build --release --quiet
-bin=${CARGO_TARGET_DIR:-target}/release/alfred-prep
 tmp=$(mktemp -d)
 pan=${3:-}
 if [ -z "$pan" ]; then

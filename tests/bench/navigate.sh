@@ -9,8 +9,6 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 need_layouts=1
 . tests/bench/data_args.sh
-cargo build --release --quiet
-bin=${CARGO_TARGET_DIR:-target}/release/alfred-prep
 tmp=$(mktemp -d)
 for who in "--policy follow-goal" "--agent python3 schemas/reference_agent.py"; do
   if [ "${who%% *}" = "--agent" ]; then

@@ -7,8 +7,7 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 need_layouts=1
 . tests/bench/data_args.sh
-cargo build --release --quiet
 out=$(mktemp -d)
-/usr/bin/time -f "peak RSS %M KB, %e s wall" "${CARGO_TARGET_DIR:-target}"/release/alfred-prep panoramas -q --data "$data" \
+/usr/bin/time -f "peak RSS %M KB, %e s wall" "$bin" panoramas -q --data "$data" \
   --layouts "$layouts" --splits valid_seen,valid_unseen --out "$out"
 rm -rf "$out"
