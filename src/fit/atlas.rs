@@ -30,7 +30,7 @@ use crate::scene::state::{is_slice_id, EpisodeScene, Placed};
 use crate::scene::{Kind, Scene};
 
 /// Version of the atlas fitting method, recorded in the atlas.
-pub const FIT_VERSION: u32 = 1;
+pub const FIT_VERSION: u32 = 2;
 
 /// One stored box of an entity from a known camera; the entity's frame
 /// there is `anchor` (its id position or pivot) turned by `yaw`.
@@ -85,6 +85,18 @@ pub enum Observation {
         cam: Camera,
         /// THOR's box at the pickup.
         bbox: [i32; 4],
+    },
+    /// A movable object where the episode starts it (every entry of
+    /// `object_poses`): what rests on a surface tells the surface's height.
+    Rest {
+        /// `objectName`.
+        asset: String,
+        /// Its pivot.
+        pivot: [f64; 3],
+        /// Its yaw, degrees.
+        yaw: f64,
+        /// The class-level box in its frame.
+        prior: Prior,
     },
     /// A pickup of a slice of an asset sliced at its initial pose.
     Slice {
@@ -153,6 +165,26 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
         .filter(|o| o.kind == Kind::Object)
         .map(|o| (o.id.clone(), (o.center, o.half)))
         .collect();
+    let mut out = Vec::new();
+    if let Some(Ok(ps)) = &ep.object_poses {
+        for p in ps {
+            let ty = p.object_name.split('_').next().unwrap_or(&p.object_name);
+            let id = object_id(ty, p.position[0], p.position[1], p.position[2]);
+            if let Some((c, h)) = boxes.get(&id) {
+                let d = [
+                    c[0] - p.position[0],
+                    c[1] - p.position[1],
+                    c[2] - p.position[2],
+                ];
+                out.push(Observation::Rest {
+                    asset: p.object_name.clone(),
+                    pivot: p.position,
+                    yaw: p.rotation[1],
+                    prior: (to_local(d, p.rotation[1]), *h),
+                });
+            }
+        }
+    }
     let mut walk = EpisodeScene::new(ep, initial, &poses, rules);
     let mut open: HashSet<String> = HashSet::new();
     // Objects lying where a put into a static receptacle left them.
@@ -161,7 +193,6 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
     let mut sliced: HashMap<String, String> = HashMap::new();
     let mut picked: HashSet<String> = HashSet::new();
     let mut held: Option<String> = None;
-    let mut out = Vec::new();
     for it in &ep.interactions {
         let action = ep.low[it.t].action;
         let target = if action == Action::PutObject {
@@ -375,6 +406,13 @@ pub struct Problem<'a> {
     /// The prior's height is a placeholder (surfaces and basins are drawn
     /// as slabs at class level): the views settle it.
     pub loose_height: bool,
+    /// The height is known (a surface's top from what rests on it): the
+    /// centre's y offset and the half height, kept as they are.
+    pub fixed_height: Option<(f64, f64)>,
+    /// Lines of sight that must stay clear: from a camera to a point just
+    /// short of an object it saw, and that object's centre (world metres;
+    /// boxes of yaw 0). A box holding the object may hold the line too.
+    pub sight: &'a [Sight],
 }
 
 /// Parameters: offset (3) and ln half extents (3).
@@ -429,6 +467,32 @@ impl Problem<'_> {
                 }
             }
         }
+        if let (false, Some((v, _))) = (self.sight.is_empty(), self.views.first()) {
+            let c = [
+                v.anchor[0] + off[0],
+                v.anchor[1] + off[1],
+                v.anchor[2] + off[2],
+            ];
+            let blocked = self
+                .sight
+                .iter()
+                .filter(|(a, b, t)| {
+                    segment_hits_box(*a, *b, c, half)
+                        && (0..3).any(|k| (t[k] - c[k]).abs() > half[k])
+                })
+                .count();
+            loss += SIGHT_WEIGHT * blocked as f64;
+        }
+        if self.fixed_height.is_some() {
+            // A surface known by its top lies around its id position: the
+            // footprint holds it (a thin slab slides along the rays else).
+            for k in [0, 2] {
+                let out = off[k].abs() - half[k];
+                if out > 0.0 {
+                    loss += (out / 0.05).powi(2);
+                }
+            }
+        }
         for k in 0..3 {
             let (so, sh) = if k == 1 && self.loose_height {
                 (3.0 * PRIOR_OFFSET, 3.0 * PRIOR_LOG_HALF)
@@ -461,7 +525,25 @@ impl Problem<'_> {
                 (h * 4.0).max(most).min(10.0).ln(),
             );
         }
+        if let Some((oy, hy)) = self.fixed_height {
+            b[1] = (oy, oy);
+            b[4] = (hy.ln(), hy.ln());
+        }
         b
+    }
+
+    /// The world region (low and high corners) a box of this problem can
+    /// reach, its views' anchor being `anchor` (yaw 0).
+    fn reach(&self, anchor: [f64; 3]) -> ([f64; 3], [f64; 3]) {
+        let b = self.bounds();
+        let mut lo = [0.0; 3];
+        let mut hi = [0.0; 3];
+        for k in 0..3 {
+            let h = b[3 + k].1.exp();
+            lo[k] = anchor[k] + b[k].0 - h;
+            hi[k] = anchor[k] + b[k].1 + h;
+        }
+        (lo, hi)
     }
 
     /// Starting points: the prior, and the prior moved across each of the
@@ -556,6 +638,42 @@ impl Problem<'_> {
     }
 }
 
+/// A line of sight: camera, the point just short of the seen object,
+/// the object's centre.
+pub type Sight = ([f64; 3], [f64; 3], [f64; 3]);
+
+/// Loss of a line of sight through a box.
+const SIGHT_WEIGHT: f64 = 8.0;
+/// How far short of a seen object its line of sight ends, metres (what
+/// lies just under a surface, in a basin or a drawer, is seen past it).
+const SIGHT_MARGIN: f64 = 0.15;
+
+/// Whether the segment a-b passes through the axis-aligned box (centre,
+/// half extents).
+fn segment_hits_box(a: [f64; 3], b: [f64; 3], c: [f64; 3], half: [f64; 3]) -> bool {
+    let (mut t0, mut t1) = (0.0f64, 1.0f64);
+    for k in 0..3 {
+        let d = b[k] - a[k];
+        let (lo, hi) = (c[k] - half[k] - a[k], c[k] + half[k] - a[k]);
+        if d.abs() < 1e-12 {
+            if lo > 0.0 || hi < 0.0 {
+                return false;
+            }
+        } else {
+            let (mut u, mut w) = (lo / d, hi / d);
+            if u > w {
+                std::mem::swap(&mut u, &mut w);
+            }
+            t0 = t0.max(u);
+            t1 = t1.min(w);
+            if t0 > t1 {
+                return false;
+            }
+        }
+    }
+    true
+}
+
 /// Depth search: the centre on the ray through the box centre of `bbox`
 /// where a box of half extents `half` and `yaw` best covers `bbox`.
 fn back_project(cam: &Camera, bbox: [i32; 4], half: [f64; 3], yaw: f64) -> Option<[f64; 3]> {
@@ -637,6 +755,126 @@ pub fn fit_atlas(
     }
 }
 
+/// Every distinct line of sight of the plan's interactions: from the
+/// camera to just short of the seen object's centre (an asset's fitted
+/// box at its pose, a static's class-level box), with the object's id or
+/// asset.
+fn sight_lines(obs: &[&Observation], assets: &BTreeMap<String, BoxFit>) -> Vec<(String, Sight)> {
+    let mut seen: HashSet<[u64; 6]> = HashSet::new();
+    let mut out = Vec::new();
+    for o in obs {
+        let (who, view, off) = match o {
+            Observation::Static {
+                id, view, prior, ..
+            } => (id.clone(), view, prior.0),
+            Observation::Asset { asset, view, prior } => (
+                asset.clone(),
+                view,
+                assets.get(asset).map_or(prior.0, |b| b.offset),
+            ),
+            _ => continue,
+        };
+        let w = to_world(off, view.yaw);
+        let t = [
+            view.anchor[0] + w[0],
+            view.anchor[1] + w[1],
+            view.anchor[2] + w[2],
+        ];
+        let a = view.cam.pos;
+        let d = [t[0] - a[0], t[1] - a[1], t[2] - a[2]];
+        let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        if len <= SIGHT_MARGIN + 0.05 {
+            continue;
+        }
+        let s = (len - SIGHT_MARGIN) / len;
+        let b = [a[0] + s * d[0], a[1] + s * d[1], a[2] + s * d[2]];
+        let key = [a[0], a[1], a[2], b[0], b[1], b[2]].map(f64::to_bits);
+        if seen.insert(key) {
+            out.push((who, (a, b, t)));
+        }
+    }
+    out
+}
+
+/// Every distinct place a movable object started an episode of the plan,
+/// as its drawn box's footprint centre (x, z) and bottom height: the
+/// asset's fitted box where the atlas has one, else the class-level box.
+fn resting_boxes(obs: &[&Observation], assets: &BTreeMap<String, BoxFit>) -> Vec<[f64; 3]> {
+    let mut seen: HashSet<(String, [u64; 3])> = HashSet::new();
+    let mut out = Vec::new();
+    for o in obs {
+        if let Observation::Rest {
+            asset,
+            pivot,
+            yaw,
+            prior,
+        } = o
+        {
+            if !seen.insert((asset.clone(), pivot.map(f64::to_bits))) {
+                continue;
+            }
+            let (off, half) = assets.get(asset).map_or(*prior, |b| (b.offset, b.half));
+            let w = to_world(off, *yaw);
+            out.push([pivot[0] + w[0], pivot[1] + w[1] - half[1], pivot[2] + w[2]]);
+        }
+    }
+    out.sort_by(|a, b| {
+        a.iter()
+            .zip(b)
+            .fold(std::cmp::Ordering::Equal, |o, (x, y)| {
+                o.then(x.total_cmp(y))
+            })
+    });
+    out
+}
+
+/// Least objects resting on a surface for their height to set its top.
+const MIN_RESTING: usize = 3;
+
+/// The height of a surface's top from the bottoms of the objects that
+/// start episodes within its footprint (`c`, `half`, yaw 0): the median of
+/// those within 0.25 m below to 0.15 m above the id height when the id
+/// lies above the floor (a top-like pivot), else of the 10 cm band most
+/// of them share (a pivot at the floor). Objects at the floor or above
+/// 2.3 m are not on it.
+fn support_top(
+    rests: &[[f64; 3]],
+    c: [f64; 3],
+    half: [f64; 3],
+    id_y: f64,
+    floor_y: f64,
+) -> Option<f64> {
+    let mut bottoms: Vec<f64> = rests
+        .iter()
+        .filter(|r| (r[0] - c[0]).abs() <= half[0] && (r[2] - c[2]).abs() <= half[2])
+        .map(|r| r[1])
+        .filter(|&b| b > floor_y + 0.15 && b < floor_y + 2.3)
+        .collect();
+    bottoms.sort_by(f64::total_cmp);
+    let band: Vec<f64> = if id_y > floor_y + 0.3 {
+        bottoms
+            .iter()
+            .copied()
+            .filter(|&b| b >= id_y - 0.25 && b <= id_y + 0.15)
+            .collect()
+    } else {
+        // The densest 10 cm band (the higher one on a tie).
+        let mut best: (usize, usize) = (0, 0);
+        for i in 0..bottoms.len() {
+            let j = bottoms.partition_point(|&b| b <= bottoms[i] + 0.1);
+            if j - i >= best.1 - best.0 {
+                best = (i, j);
+            }
+        }
+        bottoms[best.0..best.1].to_vec()
+    };
+    if band.len() < MIN_RESTING {
+        return None;
+    }
+    let mut band = band;
+    Some(median(&mut band))
+}
+
 fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> PlanAtlas {
     let mut statics: BTreeMap<(String, bool), (Vec<View>, Prior)> = BTreeMap::new();
     let mut assets: BTreeMap<String, (Vec<View>, Prior)> = BTreeMap::new();
@@ -661,6 +899,21 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
         }
     }
     let mut plan = PlanAtlas::default();
+    for (asset, (views, prior)) in &assets {
+        let views = distinct(views.iter().copied());
+        let problem = Problem {
+            views: &views,
+            prior: *prior,
+            free: None,
+            loose_height: false,
+            fixed_height: None,
+            sight: &[],
+        };
+        plan.assets
+            .insert(asset.clone(), rounded(problem.solve(), views.len()));
+    }
+    let rests = resting_boxes(obs, &plan.assets);
+    let sights = sight_lines(obs, &plan.assets);
     let near = |c: [f64; 3]| -> Vec<(f64, f64)> {
         cells.map_or(Vec::new(), |(cs, _)| {
             cs.iter()
@@ -669,6 +922,7 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
                 .collect()
         })
     };
+    let floor_y = cells.map(|c| c.1);
     let mut closed: BTreeMap<String, BoxFit> = BTreeMap::new();
     let mut opened: BTreeMap<String, BoxFit> = BTreeMap::new();
     for ((id, open), (views, prior)) in &statics {
@@ -676,14 +930,49 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
         let a = views[0].0.anchor;
         let free = near([a[0] + prior.0[0], a[1], a[2] + prior.0[2]]);
         let class = crate::scene::class_of(id);
-        let problem = Problem {
+        let surface = crate::scene::SURFACES.contains(&class.as_str());
+        // Shelves are boxes around what stands in them, not slabs under it.
+        let rested = surface && class != "Shelf";
+        let mut problem = Problem {
             views: &views,
             prior: *prior,
             free: cells.map(|(_, fy)| (&free[..], *fy)),
-            loose_height: crate::scene::SURFACES.contains(&class.as_str())
-                || crate::scene::BASINS.contains(&class.as_str()),
+            loose_height: surface || crate::scene::BASINS.contains(&class.as_str()),
+            fixed_height: None,
+            sight: &[],
         };
-        let fit = rounded(problem.solve(), views.len());
+        // The lines of sight that pass where the box may be.
+        let reach = problem.reach(a);
+        let near: Vec<Sight> = sights
+            .iter()
+            .filter(|(who, (p, q, _))| {
+                who != id
+                    && (0..3).all(|k| p[k].min(q[k]) <= reach.1[k] && p[k].max(q[k]) >= reach.0[k])
+            })
+            .map(|(_, l)| *l)
+            .collect();
+        problem.sight = &near;
+        let mut fit = problem.solve();
+        // A surface's top is where what rests on it stands: the views alone
+        // slide a thin slab along their rays.
+        if let (true, Some(fy)) = (rested, floor_y) {
+            let half_y = crate::scene::SURFACE_THICKNESS / 2.0;
+            let mut last: Option<f64> = None;
+            for _ in 0..2 {
+                let c = [a[0] + fit.0[0], a[1] + fit.0[1], a[2] + fit.0[2]];
+                let Some(top) = support_top(&rests, c, fit.1, a[1], fy) else {
+                    break;
+                };
+                if last.is_some_and(|l| (l - top).abs() < 0.02) {
+                    break;
+                }
+                last = Some(top);
+                problem.fixed_height = Some((top - half_y - a[1], half_y));
+                problem.loose_height = false;
+                fit = problem.solve();
+            }
+        }
+        let fit = rounded(fit, views.len());
         if *open {
             opened.insert(id.clone(), fit);
         } else {
@@ -704,17 +993,6 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
                 open: Some(fit),
             },
         );
-    }
-    for (asset, (views, prior)) in &assets {
-        let views = distinct(views.iter().copied());
-        let problem = Problem {
-            views: &views,
-            prior: *prior,
-            free: None,
-            loose_height: false,
-        };
-        plan.assets
-            .insert(asset.clone(), rounded(problem.solve(), views.len()));
     }
     // Spawn points and slice layouts, with the assets' fitted extents.
     // Per put key: placed centres and counts.
@@ -913,6 +1191,8 @@ mod tests {
             prior: ([0.0, 0.1, 0.1], [0.4, 0.27, 0.1]),
             free: None,
             loose_height: false,
+            fixed_height: None,
+            sight: &[],
         };
         let (o, h) = p.solve();
         for k in 0..3 {
@@ -957,6 +1237,8 @@ mod tests {
             prior: ([0.0, 0.0, 0.0], [0.2, 0.3, 0.3]),
             free: None,
             loose_height: false,
+            fixed_height: None,
+            sight: &[],
         };
         let (o, h) = p.solve();
         let r = project_box(&cam, [o[0], 0.9 + o[1], 2.0 + o[2]], h, 0.0).unwrap();
@@ -975,5 +1257,75 @@ mod tests {
         // The depth comes from a size in whole pixels (a 10 cm box 1.3 m
         // away is 20 px): within 6 % of it.
         assert!(d < 0.08, "{p:?} vs {c:?}");
+    }
+
+    #[test]
+    fn segments_meet_boxes_they_cross_only() {
+        let (c, h) = ([0.0, 0.0, 0.0], [0.5, 0.1, 0.5]);
+        assert!(segment_hits_box([-1.0, 0.0, 0.0], [1.0, 0.0, 0.0], c, h));
+        assert!(segment_hits_box([0.0, 1.0, 0.0], [0.0, -1.0, 0.2], c, h));
+        // Short of the box, past it, beside it.
+        assert!(!segment_hits_box([-2.0, 0.0, 0.0], [-0.6, 0.0, 0.0], c, h));
+        assert!(!segment_hits_box([-1.0, 0.2, 0.0], [1.0, 0.2, 0.0], c, h));
+        assert!(!segment_hits_box([0.6, 1.0, 0.0], [0.6, -1.0, 0.0], c, h));
+    }
+
+    #[test]
+    fn a_surface_top_is_where_its_objects_rest() {
+        let floor = 0.0;
+        let rest = |x: f64, b: f64| [x, b, 0.0];
+        // A counter whose id is its top (0.95): objects on it at 0.90-0.92,
+        // one in a cabinet below, one on a shelf above, one outside it.
+        let rests = [
+            rest(0.1, 0.90),
+            rest(0.2, 0.91),
+            rest(-0.3, 0.92),
+            rest(0.0, 0.10),
+            rest(0.0, 1.65),
+            rest(3.0, 0.91),
+        ];
+        let top = support_top(&rests, [0.0, 0.9, 0.0], [0.5, 0.03, 0.5], 0.95, floor);
+        assert_eq!(top, Some(0.91));
+        // A table whose pivot is at the floor: the band most share.
+        let rests = [
+            rest(0.1, 0.74),
+            rest(0.2, 0.75),
+            rest(-0.3, 0.76),
+            rest(0.0, 0.40),
+        ];
+        let top = support_top(&rests, [0.0, 0.4, 0.0], [0.5, 0.03, 0.5], 0.01, floor);
+        assert_eq!(top, Some(0.75));
+        // Too few: the views alone settle it.
+        assert_eq!(
+            support_top(&rests[..2], [0.0, 0.4, 0.0], [0.5, 0.03, 0.5], 0.01, floor),
+            None
+        );
+    }
+
+    #[test]
+    fn a_box_across_a_line_of_sight_costs_unless_it_holds_what_was_seen() {
+        let cam = Camera::new(0.0, 0.9, 0.0, 0.0, 30.0);
+        let anchor = [0.0, 0.3, 2.0];
+        let half = [0.3, 0.05, 0.3];
+        let views = vec![(view_of(cam, anchor, half, anchor), 1)];
+        let mut p = Problem {
+            views: &views,
+            prior: ([0.0; 3], half),
+            free: None,
+            loose_height: false,
+            fixed_height: None,
+            sight: &[],
+        };
+        let params = [0.0, 0.0, 0.0, half[0].ln(), half[1].ln(), half[2].ln()];
+        let plain = p.loss(&params);
+        // Something seen beyond the box, under it: its line passes through.
+        let beyond = [[cam.pos, [0.0, 0.1, 2.3], [0.0, 0.0, 2.45]]];
+        let sights: Vec<Sight> = beyond.iter().map(|s| (s[0], s[1], s[2])).collect();
+        p.sight = &sights;
+        assert!((p.loss(&params) - plain - SIGHT_WEIGHT).abs() < 1e-9);
+        // Something seen inside the box: no cost.
+        let inside: Vec<Sight> = vec![(cam.pos, [0.0, 0.3, 1.9], [0.0, 0.3, 2.05])];
+        p.sight = &inside;
+        assert!((p.loss(&params) - plain).abs() < 1e-9);
     }
 }

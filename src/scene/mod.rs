@@ -138,7 +138,7 @@ pub const SURFACES: [&str; 6] = [
 /// position is the parent sink's or bathtub's).
 pub const BASINS: [&str; 2] = ["SinkBasin", "BathtubBasin"];
 /// The slab's thickness in metres.
-const SURFACE_THICKNESS: f64 = 0.06;
+pub const SURFACE_THICKNESS: f64 = 0.06;
 
 /// Height of the proxy walls in metres.
 const WALL_HEIGHT: f64 = 2.6;
@@ -201,7 +201,17 @@ pub fn assemble(
             let o = atlas::to_world(b.offset, frame_yaw);
             center = [x + o[0], y + o[1], z + o[2]];
             half = b.half;
-            hold = (center[1] - half[1], center[1] + half[1]);
+            // A fitted basin is its opening; what lies below it in the
+            // class-level basin's depth lies in it.
+            let bottom = if class == "BathtubBasin" {
+                // Nothing lies under a bathtub's basin but the floor.
+                floor_y
+            } else if BASINS.contains(&class.as_str()) {
+                hold.0.min(center[1] - half[1])
+            } else {
+                center[1] - half[1]
+            };
+            hold = (bottom, center[1] + half[1]);
             fitted.insert(objects.len());
         }
         holds.push(hold);
