@@ -148,17 +148,6 @@ pub fn entity_of(ep: &Episode, id: &str) -> String {
 /// taken).
 pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Observation> {
     let (poses, _) = replay(ep);
-    // Movable objects: id -> (asset, pivot, yaw).
-    let mut movable: HashMap<String, (String, [f64; 3], f64)> = HashMap::new();
-    if let Some(Ok(ps)) = &ep.object_poses {
-        for p in ps {
-            let ty = p.object_name.split('_').next().unwrap_or(&p.object_name);
-            let id = object_id(ty, p.position[0], p.position[1], p.position[2]);
-            movable
-                .entry(id)
-                .or_insert((p.object_name.clone(), p.position, p.rotation[1]));
-        }
-    }
     let boxes: HashMap<String, ([f64; 3], [f64; 3])> = initial
         .objects
         .iter()
@@ -166,6 +155,8 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
         .map(|o| (o.id.clone(), (o.center, o.half)))
         .collect();
     let mut out = Vec::new();
+    // Movable objects: id -> (asset, pivot, yaw); and where each rests.
+    let mut movable: HashMap<String, (String, [f64; 3], f64)> = HashMap::new();
     if let Some(Ok(ps)) = &ep.object_poses {
         for p in ps {
             let ty = p.object_name.split('_').next().unwrap_or(&p.object_name);
@@ -183,6 +174,9 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
                     prior: (to_local(d, p.rotation[1]), *h),
                 });
             }
+            movable
+                .entry(id)
+                .or_insert((p.object_name.clone(), p.position, p.rotation[1]));
         }
     }
     let mut walk = EpisodeScene::new(ep, initial, &poses, rules);
@@ -818,13 +812,6 @@ fn resting_boxes(obs: &[&Observation], assets: &BTreeMap<String, BoxFit>) -> Vec
             out.push([pivot[0] + w[0], pivot[1] + w[1] - half[1], pivot[2] + w[2]]);
         }
     }
-    out.sort_by(|a, b| {
-        a.iter()
-            .zip(b)
-            .fold(std::cmp::Ordering::Equal, |o, (x, y)| {
-                o.then(x.total_cmp(y))
-            })
-    });
     out
 }
 
@@ -851,7 +838,7 @@ fn support_top(
         .filter(|&b| b > floor_y + 0.15 && b < floor_y + 2.3)
         .collect();
     bottoms.sort_by(f64::total_cmp);
-    let band: Vec<f64> = if id_y > floor_y + 0.3 {
+    let mut band: Vec<f64> = if id_y > floor_y + 0.3 {
         bottoms
             .iter()
             .copied()
@@ -871,7 +858,6 @@ fn support_top(
     if band.len() < MIN_RESTING {
         return None;
     }
-    let mut band = band;
     Some(median(&mut band))
 }
 
@@ -943,7 +929,7 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
         };
         // The lines of sight that pass where the box may be.
         let reach = problem.reach(a);
-        let near: Vec<Sight> = sights
+        let crossing: Vec<Sight> = sights
             .iter()
             .filter(|(who, (p, q, _))| {
                 who != id
@@ -951,7 +937,7 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
             })
             .map(|(_, l)| *l)
             .collect();
-        problem.sight = &near;
+        problem.sight = &crossing;
         let mut fit = problem.solve();
         // A surface's top is where what rests on it stands: the views alone
         // slide a thin slab along their rays.

@@ -663,25 +663,20 @@ mod tests {
         assert!(e.object_poses.unwrap().unwrap_err().contains("objectName"));
         assert_eq!(e.low.len(), 2);
         assert!(matches!(parse(bad.as_bytes()), Ok(Parsed::Episode(_))));
+        // Both parses reject `text` for `reason`.
+        let both_reject = |text: &str, reason: Reason| {
+            assert_eq!(parse(text.as_bytes()).unwrap_err().reason, reason);
+            assert_eq!(parse_full(text.as_bytes()).unwrap_err().reason, reason);
+        };
         // Broken syntax inside it is still invalid JSON.
-        let broken = with(r#"{"objectName": 5, "position": {"x": 1,, "y": 2}}"#);
-        assert_eq!(
-            parse(broken.as_bytes()).unwrap_err().reason,
-            Reason::InvalidJson
-        );
-        assert_eq!(
-            parse_full(broken.as_bytes()).unwrap_err().reason,
-            Reason::InvalidJson
+        both_reject(
+            &with(r#"{"objectName": 5, "position": {"x": 1,, "y": 2}}"#),
+            Reason::InvalidJson,
         );
         // A coordinate beyond f64 rejects the episode in both.
-        let far = with(r#"{"objectName": "Mug_1", "position": {"x": 1e400, "y": 2, "z": 3}}"#);
-        assert_eq!(
-            parse(far.as_bytes()).unwrap_err().reason,
-            Reason::BadCoordinate
-        );
-        assert_eq!(
-            parse_full(far.as_bytes()).unwrap_err().reason,
-            Reason::BadCoordinate
+        both_reject(
+            &with(r#"{"objectName": "Mug_1", "position": {"x": 1e400, "y": 2, "z": 3}}"#),
+            Reason::BadCoordinate,
         );
     }
 
