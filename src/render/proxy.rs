@@ -47,10 +47,18 @@ struct Target<'a> {
     /// too (an openable receptacle: its fitted box is the open door or
     /// drawer, which overlaps its neighbours' insides).
     through: &'a [bool],
-    /// Four rows of 1/z values being drawn (never cleared: each row is
+    /// The current object's rows waiting to be drawn (the common case:
+    /// no container, no preview), drawn when the object is done.
+    pending: Vec<Span>,
+    /// Eight rows of 1/z values being drawn (never cleared: each row is
     /// written before it is read).
-    z: &'a mut [[f32; SIZE]; 4],
+    z: &'a mut [[f32; SIZE]; LANES],
+    /// Whether the CPU has AVX2 (the same sums, eight rows in two vectors).
+    avx2: bool,
 }
+
+/// Rows drawn at once.
+const LANES: usize = 8;
 
 /// Rasterises one triangle given in camera coordinates (all depths >= NEAR);
 /// pixels of `over` (the object's container, an instance id), and for an
@@ -58,6 +66,7 @@ struct Target<'a> {
 /// whatever their depth. Each row visits only the pixel
 /// centres inside the triangle (the span where all three edge functions
 /// are non-negative), so cost follows covered pixels, not the bounding box.
+#[inline(always)]
 fn raster(cam: &Camera, tri: [[f64; 3]; 3], id: u32, over: u32, color: [u8; 3], t: &mut Target) {
     let mut p = [(0.0, 0.0, 0.0); 3];
     for (q, c) in p.iter_mut().zip(&tri) {
@@ -93,7 +102,6 @@ fn raster(cam: &Camera, tri: [[f64; 3]; 3], id: u32, over: u32, color: [u8; 3], 
         (ea, eb, ec)
     };
     let e = [edge(p[1], p[2]), edge(p[2], p[0]), edge(p[0], p[1])];
-    let mut spans: Spans = Spans::new();
     for py in miny as usize..maxy as usize {
         let y = py as f64 + 0.5;
         // The x-interval of pixel centres where every w_k >= 0.
@@ -126,19 +134,16 @@ fn raster(cam: &Camera, tri: [[f64; 3]; 3], id: u32, over: u32, color: [u8; 3], 
         let step = iz_at(x0 as f64 + 1.5) - start;
         let row = py * SIZE;
         let mut iz = start;
-        if over == 0 && t.rgb.is_none() {
-            // The common case (no preview, no container): rows are
-            // gathered and drawn four at a time.
-            spans.push(Span {
+        if t.rgb.is_none() && (over == 0 || !t.through[id as usize]) {
+            // The common case (no preview; not an openable receptacle
+            // that lies in another): the object's rows are gathered and
+            // drawn eight at a time when it is done.
+            t.pending.push(Span {
                 at: row + x0,
                 len: x1 as usize + 1 - x0,
                 start,
                 step,
             });
-            if spans.len() == 4 {
-                fill4(&spans, id, t);
-                spans.clear();
-            }
             continue;
         }
         for i in row + x0..=row + x1 as usize {
@@ -155,9 +160,6 @@ fn raster(cam: &Camera, tri: [[f64; 3]; 3], id: u32, over: u32, color: [u8; 3], 
             }
         }
     }
-    for sp in &spans {
-        fill_row(sp, sp.len, sp.start, id, t);
-    }
 }
 
 /// One row's run of covered pixel centres: from buffer index `at`, `len`
@@ -170,49 +172,18 @@ struct Span {
     step: f64,
 }
 
-/// Up to four rows waiting to be drawn.
-struct Spans {
-    rows: [Span; 4],
-    n: usize,
-}
-
-impl Spans {
-    fn new() -> Self {
-        let none = Span {
-            at: 0,
-            len: 0,
-            start: 0.0,
-            step: 0.0,
-        };
-        Spans {
-            rows: [none; 4],
-            n: 0,
-        }
+/// Depth-tests a run of pixels against their 1/z values `z`: where `z` is
+/// nearer (larger) than the depth buffer, it and `id` are written.
+#[inline(always)]
+fn blend(z: &[f32], depth: &mut [f32], inst: &mut [u32], id: u32, avx2: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: `avx2` is set only when the CPU has AVX2.
+        unsafe { blend_avx2(z, depth, inst, id) };
+        return;
     }
-    fn push(&mut self, s: Span) {
-        self.rows[self.n] = s;
-        self.n += 1;
-    }
-    fn len(&self) -> usize {
-        self.n
-    }
-    fn clear(&mut self) {
-        self.n = 0;
-    }
-}
-
-impl<'a> IntoIterator for &'a Spans {
-    type Item = &'a Span;
-    type IntoIter = std::slice::Iter<'a, Span>;
-    fn into_iter(self) -> Self::IntoIter {
-        self.rows[..self.n].iter()
-    }
-}
-
-/// Depth-tests a run of pixels against their 1/z values `z`: a branch-free
-/// loop the compiler turns into vector compares and blends.
-#[inline]
-fn blend(z: &[f32], depth: &mut [f32], inst: &mut [u32], id: u32) {
+    let _ = avx2;
+    // A branch-free loop the compiler turns into vector compares and blends.
     for ((z, d), n) in z.iter().zip(depth.iter_mut()).zip(inst.iter_mut()) {
         // All ones where nearer: selects by masks, not branches.
         let m = u32::from(*z > *d).wrapping_neg();
@@ -221,65 +192,198 @@ fn blend(z: &[f32], depth: &mut [f32], inst: &mut [u32], id: u32) {
     }
 }
 
-/// Depth-tests and writes pixels `from..sp.len` of a row, 1/z being `iz`
-/// at pixel `from` (the same sums, in the same order, as a row drawn on
-/// its own).
-fn fill_row(sp: &Span, len: usize, iz: f64, id: u32, t: &mut Target) {
-    let from = sp.len - len;
-    let mut iz = iz;
-    let z = &mut t.z[0];
-    for v in &mut z[..len] {
-        *v = iz as f32;
-        iz += sp.step;
+/// [`blend`] eight pixels a vector. The mask passes through an empty `asm!`
+/// (as in [`opaque`]) so that the compiler cannot see it selects.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn blend_avx2(z: &[f32], depth: &mut [f32], inst: &mut [u32], id: u32) {
+    use std::arch::asm;
+    use std::arch::x86_64::*;
+    let n = z.len().min(depth.len()).min(inst.len());
+    let ids = _mm256_set1_epi32(id as i32);
+    let mut k = 0;
+    while k + 8 <= n {
+        let (zs, ds, is) = (&z[k..k + 8], &mut depth[k..k + 8], &mut inst[k..k + 8]);
+        // SAFETY: each slice is eight 32-bit values (unaligned loads and
+        // stores); the asm is empty and touches nothing else.
+        unsafe {
+            let zv = _mm256_loadu_ps(zs.as_ptr());
+            let dv = _mm256_loadu_ps(ds.as_ptr());
+            let iv = _mm256_loadu_si256(is.as_ptr().cast());
+            let mut m = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GT_OQ>(zv, dv));
+            asm!("/* {0} */", inout(ymm_reg) m, options(pure, nomem, nostack));
+            let mf = _mm256_castsi256_ps(m);
+            let dn = _mm256_or_ps(_mm256_and_ps(zv, mf), _mm256_andnot_ps(mf, dv));
+            let inn = _mm256_or_si256(_mm256_and_si256(ids, m), _mm256_andnot_si256(m, iv));
+            _mm256_storeu_ps(ds.as_mut_ptr(), dn);
+            _mm256_storeu_si256(is.as_mut_ptr().cast(), inn);
+        }
+        k += 8;
     }
-    let range = sp.at + from..sp.at + sp.len;
-    blend(
-        &t.z[0][..len],
-        &mut t.inv_depth[range.clone()],
-        &mut t.instance[range],
-        id,
-    );
+    for ((z, d), n) in z[k..n].iter().zip(&mut depth[k..n]).zip(&mut inst[k..n]) {
+        let m = opaque(u32::from(*z > *d).wrapping_neg());
+        *n = (id & m) | (*n & !m);
+        *d = f32::from_bits((z.to_bits() & m) | (d.to_bits() & !m));
+    }
 }
 
-/// Four rows of one triangle at once: each row's 1/z is a running sum
-/// (`iz += step`, one add after another, exactly as a row drawn on its
-/// own), so a row alone waits on every add; four independent sums keep
-/// the core busy, and the depth test then runs on whole rows. Rows of one
-/// triangle never share a pixel, so the order they are drawn in changes
-/// nothing.
-fn fill4(spans: &Spans, id: u32, t: &mut Target) {
-    let r = &spans.rows;
-    let common = r.iter().map(|s| s.len).min().unwrap_or(0);
-    let step = [r[0].step, r[1].step, r[2].step, r[3].step];
-    let mut iz = [r[0].start, r[1].start, r[2].start, r[3].start];
-    let z = &mut *t.z;
-    // Pixel k of the four rows in turn: the index is the interleaving.
+/// [`blend`] for an object in a container `over`: a pixel of the
+/// container, or of an openable receptacle, is written whatever its
+/// depth.
+#[inline(always)]
+fn blend_over(
+    z: &[f32],
+    depth: &mut [f32],
+    inst: &mut [u32],
+    id: u32,
+    over: u32,
+    through: &[bool],
+) {
+    for ((z, d), n) in z.iter().zip(depth.iter_mut()).zip(inst.iter_mut()) {
+        let hit = *z > *d || *n == over || through[*n as usize];
+        let m = opaque(u32::from(hit).wrapping_neg());
+        *n = (id & m) | (*n & !m);
+        *d = f32::from_bits((z.to_bits() & m) | (d.to_bits() & !m));
+    }
+}
+
+/// `m`, hidden from the optimiser at no cost (an empty `asm!`): a select
+/// between a new value and the one in memory would otherwise become a
+/// masked store in AVX2 code, many times slower than a plain one on AMD's
+/// cores.
+#[inline(always)]
+fn opaque(m: u32) -> u32 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let mut m = m;
+        // SAFETY: an empty asm on one register: no memory, no stack.
+        unsafe { std::arch::asm!("/* {0:e} */", inout(reg) m, options(pure, nomem, nostack)) };
+        m
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    std::hint::black_box(m)
+}
+
+/// Draws the current object's gathered rows (all of one instance `id`),
+/// eight at a time. Each row's 1/z is a running sum (`iz += step`, one add
+/// after another), so a row alone waits on every add; eight independent
+/// sums keep the core busy, and the depth test then runs on whole rows.
+/// The order rows are drawn in changes nothing: they are of one object, so
+/// a pixel ends with the nearest of them or what it had, whatever the
+/// order (for an object in a container `over` too: once the object holds
+/// a pixel, only a nearer row of its own takes it, as the object is not an
+/// openable receptacle; those are drawn as they come, see [`raster`]).
+#[inline(always)]
+fn flush(id: u32, over: u32, t: &mut Target) {
+    let pending = std::mem::take(&mut t.pending);
+    for rows in pending.chunks(LANES) {
+        let mut start = [0.0; LANES];
+        let mut step = [0.0; LANES];
+        for (j, sp) in rows.iter().enumerate() {
+            start[j] = sp.start;
+            step[j] = sp.step;
+        }
+        let longest = rows.iter().map(|s| s.len).max().unwrap_or(0);
+        sums(&start, &step, longest, t.z, t.avx2);
+        for (zj, sp) in t.z.iter().zip(rows) {
+            let range = sp.at..sp.at + sp.len;
+            let (z, depth, inst) = (
+                &zj[..sp.len],
+                &mut t.inv_depth[range.clone()],
+                &mut t.instance[range],
+            );
+            if over == 0 {
+                blend(z, depth, inst, id, t.avx2);
+            } else {
+                blend_over(z, depth, inst, id, over, t.through);
+            }
+        }
+    }
+    t.pending = pending;
+    t.pending.clear();
+}
+
+/// Writes `z[j][k] = start[j] + step[j] + ... (k adds, in order)` for the
+/// first `len` pixels (rounded up to four) of the eight rows: exactly the
+/// sums of a row drawn pixel by pixel on its own.
+#[inline(always)]
+fn sums(
+    start: &[f64; LANES],
+    step: &[f64; LANES],
+    len: usize,
+    z: &mut [[f32; SIZE]; LANES],
+    avx2: bool,
+) {
+    const { assert!(SIZE.is_multiple_of(4)) };
+    let len = len.div_ceil(4) * 4;
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: `avx2` is set only when the CPU has AVX2 (and so AVX).
+        unsafe { sums_avx(start, step, len, z) };
+        return;
+    }
+    let _ = avx2;
+    let mut iz = *start;
+    // Pixel k of the eight rows in turn: the index is the interleaving.
     #[allow(clippy::needless_range_loop)]
-    for k in 0..common {
-        for j in 0..4 {
+    for k in 0..len {
+        for j in 0..LANES {
             z[j][k] = iz[j] as f32;
             iz[j] += step[j];
         }
     }
-    for ((zj, sp), (izj, stepj)) in z.iter_mut().zip(r).zip(iz.iter_mut().zip(step)) {
-        for v in &mut zj[common..sp.len] {
-            *v = *izj as f32;
-            *izj += stepj;
+}
+
+/// [`sums`] with the eight rows in two AVX vectors: per lane the same
+/// IEEE adds and roundings, in the same order; four pixels of four rows
+/// are transposed into place at a time. `len` is a multiple of four, at
+/// most [`SIZE`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn sums_avx(
+    start: &[f64; LANES],
+    step: &[f64; LANES],
+    len: usize,
+    z: &mut [[f32; SIZE]; LANES],
+) {
+    use std::arch::x86_64::*;
+    let (lo, hi) = start.split_at(4);
+    let (slo, shi) = step.split_at(4);
+    // SAFETY: each half is four f64s (unaligned loads).
+    let (mut a, mut b, sa, sb) = unsafe {
+        (
+            _mm256_loadu_pd(lo.as_ptr()),
+            _mm256_loadu_pd(hi.as_ptr()),
+            _mm256_loadu_pd(slo.as_ptr()),
+            _mm256_loadu_pd(shi.as_ptr()),
+        )
+    };
+    let mut k = 0;
+    while k < len {
+        let mut pa = [_mm_setzero_ps(); 4];
+        let mut pb = [_mm_setzero_ps(); 4];
+        for (qa, qb) in pa.iter_mut().zip(pb.iter_mut()) {
+            *qa = _mm256_cvtpd_ps(a);
+            a = _mm256_add_pd(a, sa);
+            *qb = _mm256_cvtpd_ps(b);
+            b = _mm256_add_pd(b, sb);
         }
-    }
-    for (zj, sp) in t.z.iter().zip(r) {
-        let range = sp.at..sp.at + sp.len;
-        blend(
-            &zj[..sp.len],
-            &mut t.inv_depth[range.clone()],
-            &mut t.instance[range],
-            id,
-        );
+        let [a0, a1, a2, a3] = &mut pa;
+        _MM_TRANSPOSE4_PS(a0, a1, a2, a3);
+        let [b0, b1, b2, b3] = &mut pb;
+        _MM_TRANSPOSE4_PS(b0, b1, b2, b3);
+        for (zj, v) in z.iter_mut().zip(pa.iter().chain(&pb)) {
+            let out = &mut zj[k..k + 4];
+            // SAFETY: `out` is four f32s (an unaligned store).
+            unsafe { _mm_storeu_ps(out.as_mut_ptr(), *v) };
+        }
+        k += 4;
     }
 }
 
 /// Clips a quad (camera coordinates) to depth >= NEAR: at most five
 /// corners, in a fixed array (no allocation per face).
+#[inline(always)]
 fn clip_near(poly: &[[f64; 3]; 4]) -> ([[f64; 3]; 6], usize) {
     let mut out = [[0.0; 3]; 6];
     let mut n = 0;
@@ -309,102 +413,129 @@ impl Renderer for ProxyRenderer {
     }
 
     fn render_into(&self, scene: &Scene, cam: &Camera, rgb: bool, frame: &mut Frame) {
-        frame.clear(rgb);
-        let through: Vec<bool> = std::iter::once(false)
-            .chain(
-                scene
-                    .objects
-                    .iter()
-                    .map(|o| OPENABLE.contains(&o.class.as_str())),
-            )
-            .collect();
-        let mut z = Box::new([[0f32; SIZE]; 4]);
-        let mut t = Target {
-            instance: &mut frame.instance,
-            inv_depth: &mut frame.inv_depth,
-            rgb: frame.rgb.as_deref_mut(),
-            through: &through,
-            z: &mut z,
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, checked just above.
+            unsafe { draw_avx2(scene, cam, rgb, frame) };
+            return;
+        }
+        draw(scene, cam, rgb, frame, false);
+    }
+}
+
+/// [`draw`] compiled for AVX2: the same arithmetic (no fused or reordered
+/// operations), with vector depth tests and inline rounding.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn draw_avx2(scene: &Scene, cam: &Camera, rgb: bool, frame: &mut Frame) {
+    draw(scene, cam, rgb, frame, true);
+}
+
+/// Renders one view into `frame`; `avx2`: the CPU has AVX2.
+#[inline(always)]
+fn draw(scene: &Scene, cam: &Camera, rgb: bool, frame: &mut Frame, avx2: bool) {
+    frame.clear(rgb);
+    let through: Vec<bool> = std::iter::once(false)
+        .chain(
+            scene
+                .objects
+                .iter()
+                .map(|o| OPENABLE.contains(&o.class.as_str())),
+        )
+        .collect();
+    let mut z = Box::new([[0f32; SIZE]; LANES]);
+    let mut t = Target {
+        instance: &mut frame.instance,
+        inv_depth: &mut frame.inv_depth,
+        rgb: frame.rgb.as_deref_mut(),
+        through: &through,
+        pending: Vec::new(),
+        z: &mut z,
+        avx2,
+    };
+    let light = [0.35, 0.85, 0.4];
+    for (k, o) in scene.objects.iter().enumerate() {
+        if o.hidden {
+            continue;
+        }
+        let world = box_corners(o.center, o.half, o.yaw_deg);
+        let cc: Vec<[f64; 3]> = world.iter().map(|p| cam.to_camera(*p)).collect();
+        if cc.iter().all(|c| c[2] < NEAR) {
+            continue;
+        }
+        // Quick reject: every corner beyond the same image side.
+        let f = cam.f;
+        let half = SIZE as f64 / 2.0;
+        let outside = |test: &dyn Fn(&[f64; 3]) -> bool| cc.iter().all(|c| c[2] >= NEAR && test(c));
+        if outside(&|c| f * c[0] / c[2] < -half)
+            || outside(&|c| f * c[0] / c[2] > half)
+            || outside(&|c| f * c[1] / c[2] < -half)
+            || outside(&|c| f * c[1] / c[2] > half)
+        {
+            continue;
+        }
+        let base = match o.kind {
+            Kind::Structure if o.class == "Floor" => [150, 140, 125],
+            Kind::Structure => [200, 200, 205],
+            Kind::Object => class_color(&o.class),
         };
-        let light = [0.35, 0.85, 0.4];
-        for (k, o) in scene.objects.iter().enumerate() {
-            if o.hidden {
+        let (ys, yc) = o.yaw_deg.to_radians().sin_cos();
+        let d = [
+            cam.pos[0] - o.center[0],
+            cam.pos[1] - o.center[1],
+            cam.pos[2] - o.center[2],
+        ];
+        // The camera in the box's own frame: a face is seen only from its outer side.
+        let local_cam = [d[0] * yc - d[2] * ys, d[1], d[0] * ys + d[2] * yc];
+        let inside = (0..3).all(|a| local_cam[a].abs() <= o.half[a]);
+        for (quad, axis, sign) in FACES {
+            if !inside && sign * local_cam[axis] < o.half[axis] {
                 continue;
             }
-            let world = box_corners(o.center, o.half, o.yaw_deg);
-            let cc: Vec<[f64; 3]> = world.iter().map(|p| cam.to_camera(*p)).collect();
-            if cc.iter().all(|c| c[2] < NEAR) {
-                continue;
-            }
-            // Quick reject: every corner beyond the same image side.
-            let f = cam.f;
-            let half = SIZE as f64 / 2.0;
-            let outside =
-                |test: &dyn Fn(&[f64; 3]) -> bool| cc.iter().all(|c| c[2] >= NEAR && test(c));
-            if outside(&|c| f * c[0] / c[2] < -half)
-                || outside(&|c| f * c[0] / c[2] > half)
-                || outside(&|c| f * c[1] / c[2] < -half)
-                || outside(&|c| f * c[1] / c[2] > half)
-            {
-                continue;
-            }
-            let base = match o.kind {
-                Kind::Structure if o.class == "Floor" => [150, 140, 125],
-                Kind::Structure => [200, 200, 205],
-                Kind::Object => class_color(&o.class),
-            };
-            let (ys, yc) = o.yaw_deg.to_radians().sin_cos();
-            let d = [
-                cam.pos[0] - o.center[0],
-                cam.pos[1] - o.center[1],
-                cam.pos[2] - o.center[2],
-            ];
-            // The camera in the box's own frame: a face is seen only from its outer side.
-            let local_cam = [d[0] * yc - d[2] * ys, d[1], d[0] * ys + d[2] * yc];
-            let inside = (0..3).all(|a| local_cam[a].abs() <= o.half[a]);
-            for (quad, axis, sign) in FACES {
-                if !inside && sign * local_cam[axis] < o.half[axis] {
-                    continue;
-                }
-                let color = if rgb {
-                    let (s, c) = o.yaw_deg.to_radians().sin_cos();
-                    let local = match axis {
-                        0 => [c, 0.0, -s],
-                        1 => [0.0, 1.0, 0.0],
-                        _ => [s, 0.0, c],
-                    };
-                    let ndl = (sign
-                        * (local[0] * light[0] + local[1] * light[1] + local[2] * light[2]))
-                        .abs();
-                    let k = 0.45 + 0.55 * ndl;
-                    [
-                        (base[0] as f64 * k) as u8,
-                        (base[1] as f64 * k) as u8,
-                        (base[2] as f64 * k) as u8,
-                    ]
-                } else {
-                    base
+            let color = if rgb {
+                let (s, c) = o.yaw_deg.to_radians().sin_cos();
+                let local = match axis {
+                    0 => [c, 0.0, -s],
+                    1 => [0.0, 1.0, 0.0],
+                    _ => [s, 0.0, c],
                 };
-                let (poly, n) = clip_near(&[cc[quad[0]], cc[quad[1]], cc[quad[2]], cc[quad[3]]]);
-                let over = o.container.map_or(0, |c| c as u32 + 1);
-                for i in 1..n.saturating_sub(1) {
-                    raster(
-                        cam,
-                        [poly[0], poly[i], poly[i + 1]],
-                        k as u32 + 1,
-                        over,
-                        color,
-                        &mut t,
-                    );
-                }
+                let ndl = (sign
+                    * (local[0] * light[0] + local[1] * light[1] + local[2] * light[2]))
+                    .abs();
+                let k = 0.45 + 0.55 * ndl;
+                [
+                    (base[0] as f64 * k) as u8,
+                    (base[1] as f64 * k) as u8,
+                    (base[2] as f64 * k) as u8,
+                ]
+            } else {
+                base
+            };
+            let (poly, n) = clip_near(&[cc[quad[0]], cc[quad[1]], cc[quad[2]], cc[quad[3]]]);
+            let over = o.container.map_or(0, |c| c as u32 + 1);
+            for i in 1..n.saturating_sub(1) {
+                raster(
+                    cam,
+                    [poly[0], poly[i], poly[i + 1]],
+                    k as u32 + 1,
+                    over,
+                    color,
+                    &mut t,
+                );
             }
         }
+        flush(
+            k as u32 + 1,
+            o.container.map_or(0, |c| c as u32 + 1),
+            &mut t,
+        );
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::render::Frame;
     use crate::scene::SceneObject;
 
     fn cube(center: [f64; 3], half: f64) -> SceneObject {
@@ -419,6 +550,61 @@ mod tests {
             hidden: false,
             asset: None,
         }
+    }
+
+    /// A room of random boxes (some in containers, some openable), seen
+    /// from random poses: the AVX2 path and the portable one must draw the
+    /// same bits (instances, depths, and the preview).
+    #[test]
+    fn every_code_path_draws_the_same_bits() {
+        let mut seed: u64 = 0x9e37_79b9_7f4a_7c15;
+        let mut rnd = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let classes = ["Cabinet", "Mug", "CounterTop", "Drawer", "Apple", "Box"];
+        let mut objects = Vec::new();
+        for k in 0..60 {
+            let half = [0.05 + rnd() * 0.6, 0.05 + rnd() * 0.6, 0.05 + rnd() * 0.6];
+            let center = [rnd() * 6.0 - 3.0, rnd() * 2.0, rnd() * 6.0 - 3.0];
+            let class = classes[k % classes.len()];
+            let container = (k > 10 && rnd() < 0.4).then(|| (rnd() * 10.0) as usize);
+            objects.push(SceneObject {
+                id: format!("{class}|+00.00|+00.00|+{k:02}.00"),
+                class: class.into(),
+                yaw_deg: (rnd() * 8.0).floor() * 45.0 + rnd() * 10.0,
+                container,
+                ..cube(center, 0.0)
+            });
+            objects.last_mut().unwrap().half = half;
+        }
+        let scene = Scene {
+            objects,
+            atlas: None,
+        };
+        let mut drawn = 0;
+        for _ in 0..40 {
+            let cam = Camera::new(
+                rnd() * 4.0 - 2.0,
+                0.9,
+                rnd() * 4.0 - 2.0,
+                rnd() * 360.0,
+                rnd() * 60.0 - 30.0,
+            );
+            for rgb in [false, true] {
+                let fast = ProxyRenderer.render(&scene, &cam, rgb);
+                let mut plain = Frame::empty(rgb);
+                draw(&scene, &cam, rgb, &mut plain, false);
+                assert_eq!(fast.instance, plain.instance);
+                let bits = |f: &Frame| f.inv_depth.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&fast), bits(&plain));
+                assert_eq!(fast.rgb, plain.rgb);
+                drawn += fast.instance.iter().filter(|&&i| i != 0).count();
+            }
+        }
+        assert!(drawn > 100_000, "the poses see the boxes: {drawn}");
     }
 
     #[test]
