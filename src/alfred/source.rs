@@ -437,8 +437,10 @@ where
 
 /// The frame both ordered maps share: a pool of `jobs` threads, a producer
 /// thread that turns each batch of `per_job * jobs` items into their
-/// results with `batch`, and `sink` fed in input order, with at most two
-/// finished batches waiting for it.
+/// results with `batch`, and `sink` fed in input order. A finished batch
+/// is handed over only when `sink` is done with the one before (no batch
+/// waits in between), so memory holds two batches at most: the one being
+/// made and the one being written.
 fn in_batches<T, R, S, E>(
     items: &[T],
     jobs: usize,
@@ -458,7 +460,7 @@ where
         .build()
         .expect("a rayon pool");
     let size = per_job.max(1) * jobs;
-    let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<R>>(2);
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<R>>(0);
     std::thread::scope(|scope| {
         let pool = &pool;
         scope.spawn(move || {

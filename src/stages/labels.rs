@@ -242,9 +242,9 @@ pub fn run(cfg: &LabelsConfig, ctx: &StageCtx) -> Result<LabelsSummary, StageErr
     let start = Instant::now();
     let mut episodes = cfg.source.episodes("labels");
     if cfg.panoramas.is_some() {
-        // An episode's examples with their tokens are about a megabyte:
-        // a small batch keeps memory flat.
-        episodes.batch_per_job = 2;
+        // An episode's examples with their tokens are up to a few
+        // megabytes: one episode per worker keeps memory flat.
+        episodes.batch_per_job = 1;
     }
     let all = episodes.list()?;
     let mut panoramas = cfg
