@@ -365,14 +365,19 @@ where
     ordered_map_batched(items, jobs, 64, f, sink)
 }
 
-/// [`ordered_map`] with `per_job` items a thread between two hand-overs
-/// to the sink (about three batches of results are in flight).
+/// [`ordered_map`] with at most `per_job * jobs` items in flight (being
+/// worked on, or done and waiting for `sink`). No batch barrier: each
+/// thread takes the next item as soon as it is done with one, and waits
+/// only while its item would be `per_job * jobs` or more ahead of the one
+/// `sink` waits for. Memory holds that window of results whatever the
+/// number of items, and the order `sink` sees never depends on the
+/// threads.
 pub fn ordered_map_batched<T, R, F, S, E>(
     items: &[T],
     jobs: usize,
     per_job: usize,
     f: F,
-    sink: S,
+    mut sink: S,
 ) -> Result<(), E>
 where
     T: Sync,
@@ -381,9 +386,76 @@ where
     S: FnMut(R) -> Result<(), E>,
     E: Send,
 {
-    use rayon::prelude::*;
-    in_batches(items, jobs, per_job, sink, |pool, chunk| {
-        pool.install(|| chunk.par_iter().map(&f).collect())
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    use std::sync::{Condvar, Mutex};
+    let jobs = jobs.max(1);
+    let window = per_job.max(1) * jobs;
+    let next = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    // The index of the item `sink` waits for, and its change signalled.
+    let sunk = (Mutex::new(0usize), Condvar::new());
+    let halt = || {
+        stop.store(true, Ordering::SeqCst);
+        let _guard = sunk.0.lock().unwrap_or_else(|e| e.into_inner());
+        sunk.1.notify_all();
+    };
+    /// Stops the other workers when its worker unwinds (a panic in `f`),
+    /// so none waits for an item that will never come.
+    struct OnPanic<'h, H: Fn()>(&'h H);
+    impl<H: Fn()> Drop for OnPanic<'_, H> {
+        fn drop(&mut self) {
+            if std::thread::panicking() {
+                (self.0)();
+            }
+        }
+    }
+    let (tx, rx) = std::sync::mpsc::channel::<(usize, R)>();
+    std::thread::scope(|scope| {
+        for _ in 0..jobs {
+            let tx = tx.clone();
+            let (next, stop, sunk, f, halt) = (&next, &stop, &sunk, &f, &halt);
+            scope.spawn(move || {
+                let _guard = OnPanic(halt);
+                loop {
+                    let i = next.fetch_add(1, Ordering::SeqCst);
+                    if i >= items.len() {
+                        return;
+                    }
+                    let mut at = sunk.0.lock().unwrap_or_else(|e| e.into_inner());
+                    while i >= *at + window && !stop.load(Ordering::SeqCst) {
+                        at = sunk.1.wait(at).unwrap_or_else(|e| e.into_inner());
+                    }
+                    drop(at);
+                    if stop.load(Ordering::SeqCst) {
+                        return;
+                    }
+                    if tx.send((i, f(&items[i]))).is_err() {
+                        return;
+                    }
+                }
+            });
+        }
+        drop(tx);
+        // Results come in any order: each waits here until those before it
+        // have gone to `sink`.
+        let mut waiting = std::collections::BTreeMap::new();
+        let mut want = 0usize;
+        for (i, r) in rx.iter() {
+            waiting.insert(i, r);
+            while let Some(r) = waiting.remove(&want) {
+                want += 1;
+                {
+                    let mut at = sunk.0.lock().unwrap_or_else(|e| e.into_inner());
+                    *at = want;
+                    sunk.1.notify_all();
+                }
+                if let Err(e) = sink(r) {
+                    halt();
+                    return Err(e);
+                }
+            }
+        }
+        Ok(())
     })
 }
 

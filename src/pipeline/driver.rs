@@ -143,7 +143,7 @@ pub struct Episodes<'a> {
     /// over the same episodes again says them once).
     pub print: bool,
     /// Episodes a thread works on between two hand-overs to the sink: what
-    /// is in flight is about three batches of results.
+    /// is in flight is two batches of results at most.
     pub batch_per_job: usize,
 }
 

@@ -424,7 +424,11 @@ impl PanoramasSummary {
 /// Runs the stage.
 pub fn run(cfg: &PanoramasConfig, ctx: &StageCtx) -> Result<PanoramasSummary, StageError> {
     let start = Instant::now();
-    let episodes = cfg.source.episodes("panoramas");
+    let mut episodes = cfg.source.episodes("panoramas");
+    // An episode's views are a few megabytes of rows at most: eight
+    // episodes in flight on two threads keep both busy, and what waits for
+    // the writer stays small however long the episodes are.
+    episodes.batch_per_job = 4;
     let all = episodes.list()?;
     let names = frames_names(&all);
     std::fs::create_dir_all(&cfg.out).map_err(|e| IoError::file(&cfg.out, e))?;
