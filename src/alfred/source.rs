@@ -575,6 +575,56 @@ mod tests {
     }
 
     #[test]
+    fn ordered_map_holds_a_window_of_results() {
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        // A slow sink: unbounded workers would run hundreds of items ahead.
+        let items: Vec<u32> = (0..400).collect();
+        let (live, most) = (AtomicUsize::new(0), AtomicUsize::new(0));
+        let mut out = Vec::new();
+        ordered_map_batched(
+            &items,
+            3,
+            2,
+            |x| {
+                let n = live.fetch_add(1, Ordering::SeqCst) + 1;
+                most.fetch_max(n, Ordering::SeqCst);
+                *x
+            },
+            |r| {
+                live.fetch_sub(1, Ordering::SeqCst);
+                if r % 20 == 0 {
+                    std::thread::sleep(std::time::Duration::from_millis(2));
+                }
+                out.push(r);
+                Ok::<(), ()>(())
+            },
+        )
+        .unwrap();
+        assert_eq!(out, items);
+        // Six in the window, and the one the sink is given.
+        let most = most.load(Ordering::SeqCst);
+        assert!((2..=7).contains(&most), "{most} results in flight");
+    }
+
+    #[test]
+    fn ordered_map_passes_a_panic_on_without_hanging() {
+        let items: Vec<u32> = (0..1000).collect();
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            ordered_map_batched(
+                &items,
+                2,
+                1,
+                |x| {
+                    assert!(*x != 50, "item 50");
+                    *x
+                },
+                |_| Ok::<(), ()>(()),
+            )
+        }));
+        assert!(r.is_err());
+    }
+
+    #[test]
     fn ordered_map_joined_joins_in_order() {
         // The join keeps a running count (a cursor): it must see the first
         // half's results in input order, whatever the thread count.
