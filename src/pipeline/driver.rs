@@ -142,8 +142,10 @@ pub struct Episodes<'a> {
     /// Print each rejection on stderr as it is recorded (a stage that goes
     /// over the same episodes again says them once).
     pub print: bool,
-    /// Episodes a thread works on between two hand-overs to the sink: what
-    /// is in flight is two batches of results at most.
+    /// Episodes in flight per thread: `drive` keeps at most this many times
+    /// the thread count of results made and not yet written;
+    /// `drive_joined` works in batches of that size, two at most in
+    /// flight.
     pub batch_per_job: usize,
 }
 
