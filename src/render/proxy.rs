@@ -47,8 +47,9 @@ struct Target<'a> {
     /// too (an openable receptacle: its fitted box is the open door or
     /// drawer, which overlaps its neighbours' insides).
     through: &'a [bool],
-    /// The current object's rows waiting to be drawn (the common case:
-    /// no container, no preview), drawn when the object is done.
+    /// The current object's rows waiting to be drawn, drawn when the
+    /// object is done (without the preview, for every object but an
+    /// openable receptacle in another).
     pending: Vec<Span>,
     /// Eight rows of 1/z values being drawn (never cleared: each row is
     /// written before it is read).
