@@ -399,8 +399,8 @@ where
         let _guard = sunk.0.lock().unwrap_or_else(|e| e.into_inner());
         sunk.1.notify_all();
     };
-    /// Stops the other workers when its worker unwinds (a panic in `f`),
-    /// so none waits for an item that will never come.
+    /// Stops the workers when its thread unwinds (a panic in `f` or in
+    /// `sink`), so none waits for an item or a writer that will never come.
     struct OnPanic<'h, H: Fn()>(&'h H);
     impl<H: Fn()> Drop for OnPanic<'_, H> {
         fn drop(&mut self) {
@@ -436,6 +436,8 @@ where
             });
         }
         drop(tx);
+        // A panic in `sink` stops the workers too (the scope waits for them).
+        let _guard = OnPanic(&halt);
         // Results come in any order: each waits here until those before it
         // have gone to `sink`.
         let mut waiting = std::collections::BTreeMap::new();
@@ -619,6 +621,19 @@ mod tests {
                     *x
                 },
                 |_| Ok::<(), ()>(()),
+            )
+        }));
+        assert!(r.is_err());
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            ordered_map_batched(
+                &items,
+                2,
+                1,
+                |x| *x,
+                |x| {
+                    assert!(x != 50, "sink at 50");
+                    Ok::<(), ()>(())
+                },
             )
         }));
         assert!(r.is_err());
