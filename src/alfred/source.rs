@@ -465,10 +465,12 @@ where
 /// parallel, then `join` sees each result in input order on one thread (a
 /// merge join against a stream read in the same order: it may keep a
 /// cursor), then `then` finishes each item in parallel with its first
-/// result and what `join` gave it. Batches are as in
-/// [`ordered_map_batched`], so what `join` hands out and what the workers
-/// return is bounded by the batch, not by the input: a stage whose results
-/// are large takes a small batch.
+/// result and what `join` gave it. The work goes in batches of
+/// `per_job * jobs` items on a pool of `jobs` threads, made by a producer
+/// thread; a finished batch is handed over only when `sink` is done with
+/// the one before (no batch waits in between), so what `join` hands out
+/// and what the workers return is two batches at most, not the input: a
+/// stage whose results are large takes a small batch.
 pub fn ordered_map_joined<T, A, B, R, F, G, H, S, E>(
     items: &[T],
     jobs: usize,
@@ -476,7 +478,7 @@ pub fn ordered_map_joined<T, A, B, R, F, G, H, S, E>(
     first: F,
     mut join: G,
     then: H,
-    sink: S,
+    mut sink: S,
 ) -> Result<(), E>
 where
     T: Sync,
@@ -490,44 +492,6 @@ where
     E: Send,
 {
     use rayon::prelude::*;
-    in_batches(items, jobs, per_job, sink, |pool, chunk| {
-        let a: Vec<A> = pool.install(|| chunk.par_iter().map(&first).collect());
-        let joined: Vec<(&T, A, B)> = chunk
-            .iter()
-            .zip(a)
-            .map(|(t, a)| {
-                let b = join(&a);
-                (t, a, b)
-            })
-            .collect();
-        pool.install(|| {
-            joined
-                .into_par_iter()
-                .map(|(t, a, b)| then(t, a, b))
-                .collect()
-        })
-    })
-}
-
-/// The frame both ordered maps share: a pool of `jobs` threads, a producer
-/// thread that turns each batch of `per_job * jobs` items into their
-/// results with `batch`, and `sink` fed in input order. A finished batch
-/// is handed over only when `sink` is done with the one before (no batch
-/// waits in between), so memory holds two batches at most: the one being
-/// made and the one being written.
-fn in_batches<T, R, S, E>(
-    items: &[T],
-    jobs: usize,
-    per_job: usize,
-    mut sink: S,
-    mut batch: impl FnMut(&rayon::ThreadPool, &[T]) -> Vec<R> + Send,
-) -> Result<(), E>
-where
-    T: Sync,
-    R: Send,
-    S: FnMut(R) -> Result<(), E>,
-    E: Send,
-{
     let jobs = jobs.max(1);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(jobs)
@@ -539,7 +503,22 @@ where
         let pool = &pool;
         scope.spawn(move || {
             for chunk in items.chunks(size) {
-                if tx.send(batch(pool, chunk)).is_err() {
+                let a: Vec<A> = pool.install(|| chunk.par_iter().map(&first).collect());
+                let joined: Vec<(&T, A, B)> = chunk
+                    .iter()
+                    .zip(a)
+                    .map(|(t, a)| {
+                        let b = join(&a);
+                        (t, a, b)
+                    })
+                    .collect();
+                let results = pool.install(|| {
+                    joined
+                        .into_par_iter()
+                        .map(|(t, a, b)| then(t, a, b))
+                        .collect()
+                });
+                if tx.send(results).is_err() {
                     return;
                 }
             }

@@ -39,10 +39,8 @@ impl Detector for OracleDetector {
                         break;
                     }
                 }
-                if x + 8 > SIZE {
-                    while x < SIZE && row[x] == id {
-                        x += 1;
-                    }
+                while x < SIZE && row[x] == id {
+                    x += 1;
                 }
                 if id == 0 {
                     continue;

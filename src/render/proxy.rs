@@ -187,9 +187,7 @@ fn blend(z: &[f32], depth: &mut [f32], inst: &mut [u32], id: u32, avx2: bool) {
     // A branch-free loop the compiler turns into vector compares and blends.
     for ((z, d), n) in z.iter().zip(depth.iter_mut()).zip(inst.iter_mut()) {
         // All ones where nearer: selects by masks, not branches.
-        let m = u32::from(*z > *d).wrapping_neg();
-        *n = (id & m) | (*n & !m);
-        *d = f32::from_bits((z.to_bits() & m) | (d.to_bits() & !m));
+        write_where(u32::from(*z > *d).wrapping_neg(), *z, d, n, id);
     }
 }
 
@@ -222,9 +220,7 @@ unsafe fn blend_avx2(z: &[f32], depth: &mut [f32], inst: &mut [u32], id: u32) {
         k += 8;
     }
     for ((z, d), n) in z[k..n].iter().zip(&mut depth[k..n]).zip(&mut inst[k..n]) {
-        let m = opaque(u32::from(*z > *d).wrapping_neg());
-        *n = (id & m) | (*n & !m);
-        *d = f32::from_bits((z.to_bits() & m) | (d.to_bits() & !m));
+        write_where(opaque(u32::from(*z > *d).wrapping_neg()), *z, d, n, id);
     }
 }
 
@@ -242,10 +238,16 @@ fn blend_over(
 ) {
     for ((z, d), n) in z.iter().zip(depth.iter_mut()).zip(inst.iter_mut()) {
         let hit = *z > *d || *n == over || through[*n as usize];
-        let m = opaque(u32::from(hit).wrapping_neg());
-        *n = (id & m) | (*n & !m);
-        *d = f32::from_bits((z.to_bits() & m) | (d.to_bits() & !m));
+        write_where(opaque(u32::from(hit).wrapping_neg()), *z, d, n, id);
     }
+}
+
+/// Writes depth `z` and instance `id` to a pixel where the mask `m` is all
+/// ones, and keeps it where `m` is zero (no branch).
+#[inline(always)]
+fn write_where(m: u32, z: f32, d: &mut f32, n: &mut u32, id: u32) {
+    *n = (id & m) | (*n & !m);
+    *d = f32::from_bits((z.to_bits() & m) | (d.to_bits() & !m));
 }
 
 /// `m`, hidden from the optimiser at no cost (an empty `asm!`): a select
