@@ -30,7 +30,7 @@ use crate::scene::state::{is_slice_id, EpisodeScene, Placed};
 use crate::scene::{Kind, Scene};
 
 /// Version of the atlas fitting method, recorded in the atlas.
-pub const FIT_VERSION: u32 = 2;
+pub const FIT_VERSION: u32 = 3;
 
 /// One stored box of an entity from a known camera; the entity's frame
 /// there is `anchor` (its id position or pivot) turned by `yaw`.
@@ -814,6 +814,11 @@ fn resting_boxes(obs: &[&Observation], assets: &BTreeMap<String, BoxFit>) -> Vec
     out
 }
 
+/// Largest half width or depth (metres) of the prior footprint of a
+/// table, desk or counter in the atlas fit, whose prior is centred on its
+/// id (chosen on train, 5-fold).
+const SURFACE_PRIOR_HALF: f64 = 1.0;
+
 /// Least objects resting on a surface for their height to set its top.
 const MIN_RESTING: usize = 3;
 
@@ -918,6 +923,21 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
         let surface = crate::scene::SURFACES.contains(&class.as_str());
         // Shelves are boxes around what stands in them, not slabs under it.
         let rested = surface && class != "Shelf";
+        let mut prior = *prior;
+        if rested {
+            // A table's class-level box is no place to start from: drawn
+            // as a slab at its id, it cannot answer THOR's box (which holds
+            // the legs), so the class refinement grows it every pass (a
+            // dining table 12 m across), and the class-level scene then
+            // pushes it off the reachable cells, metres from its id. Left
+            // as the prior, the fit kept that width and slid the slab along
+            // its views' rays, far from where THOR draws the table.
+            for k in [0, 2] {
+                prior.0[k] = 0.0;
+                prior.1[k] = prior.1[k].min(SURFACE_PRIOR_HALF);
+            }
+        }
+        let prior = &prior;
         let mut problem = Problem {
             views: &views,
             prior: *prior,
