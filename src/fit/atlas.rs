@@ -30,7 +30,7 @@ use crate::scene::state::{is_slice_id, EpisodeScene, Placed};
 use crate::scene::{Kind, Scene};
 
 /// Version of the atlas fitting method, recorded in the atlas.
-pub const FIT_VERSION: u32 = 3;
+pub const FIT_VERSION: u32 = 4;
 
 /// One stored box of an entity from a known camera; the entity's frame
 /// there is `anchor` (its id position or pivot) turned by `yaw`.
@@ -406,6 +406,10 @@ pub struct Problem<'a> {
     /// short of an object it saw, and that object's centre (world metres;
     /// boxes of yaw 0). A box holding the object may hold the line too.
     pub sight: &'a [Sight],
+    /// Also start from the size each of the first views' stored boxes has
+    /// at the prior's depth (statics: a class box far from the object's
+    /// own, such as a drawer's front where THOR draws the whole drawer).
+    pub sized_starts: bool,
 }
 
 /// Parameters: offset (3) and ln half extents (3).
@@ -540,7 +544,8 @@ impl Problem<'_> {
     }
 
     /// Starting points: the prior, and the prior moved across each of the
-    /// first views' rays so that it projects onto the stored box's centre.
+    /// first views' rays so that it projects onto the stored box's centre
+    /// (with [`Problem::sized_starts`], also at the stored box's size).
     fn starts(&self) -> Vec<Params> {
         let h0 = self.prior.1;
         let lh = [
@@ -573,6 +578,13 @@ impl Problem<'_> {
                 v.yaw,
             );
             out.push([d[0], d[1], d[2], lh[0], lh[1], lh[2]]);
+            if self.sized_starts {
+                // The robust loss is flat far from its minimum: from the
+                // prior's size, a thin prior seen as a tall box stays thin.
+                let w = ((b[2] - b[0]) * depth / v.cam.f / 2.0).max(0.005).ln();
+                let h = ((b[3] - b[1]) * depth / v.cam.f / 2.0).max(0.005).ln();
+                out.push([d[0], d[1], d[2], w, h, w]);
+            }
         }
         out
     }
@@ -706,6 +718,22 @@ fn rounded(b: ([f64; 3], [f64; 3]), views: usize) -> BoxFit {
         half: b.1.map(|h| mm(h).max(0.005)),
         views: views as u32,
     }
+}
+
+/// The mean IoU, weighted by count, of a box's projections against the
+/// stored boxes of its views.
+#[cfg(test)]
+fn own_view_iou(views: &[(View, u32)], b: ([f64; 3], [f64; 3])) -> f64 {
+    let mut sum = 0.0;
+    let mut n = 0.0;
+    for (v, k) in views {
+        let o = to_world(b.0, v.yaw);
+        let c = [v.anchor[0] + o[0], v.anchor[1] + o[1], v.anchor[2] + o[2]];
+        let iou = project_box(&v.cam, c, b.1, v.yaw).map_or(0.0, |r| rect_iou(r, rect_of(v.bbox)));
+        sum += iou * f64::from(*k);
+        n += f64::from(*k);
+    }
+    sum / n.max(1.0)
 }
 
 /// Spawn points this near (metres) are one.
@@ -898,6 +926,7 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
             loose_height: false,
             fixed_height: None,
             sight: &[],
+            sized_starts: false,
         };
         plan.assets
             .insert(asset.clone(), rounded(problem.solve(), views.len()));
@@ -945,6 +974,7 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
             loose_height: surface || crate::scene::BASINS.contains(&class.as_str()),
             fixed_height: None,
             sight: &[],
+            sized_starts: true,
         };
         // The lines of sight that pass where the box may be.
         let reach = problem.reach(a);
@@ -1198,6 +1228,7 @@ mod tests {
             loose_height: false,
             fixed_height: None,
             sight: &[],
+            sized_starts: false,
         };
         let (o, h) = p.solve();
         for k in 0..3 {
@@ -1244,11 +1275,45 @@ mod tests {
             loose_height: false,
             fixed_height: None,
             sight: &[],
+            sized_starts: false,
         };
         let (o, h) = p.solve();
         let r = project_box(&cam, [o[0], 0.9 + o[1], 2.0 + o[2]], h, 0.0).unwrap();
         let b = rect_of(views[0].0.bbox);
         assert!(rect_iou(r, b) > 0.9, "{r:?} vs {b:?}");
+    }
+
+    #[test]
+    fn a_view_far_from_a_thin_prior_is_matched_from_its_own_size() {
+        // A real view (FloorPlan316, three train episodes open this drawer
+        // from here): THOR's box is tall and narrow, the class box a wide
+        // 4 cm front. From the prior's size the robust loss is flat (every
+        // edge far off) and the fit stays a flat front (IoU 0.35 with its
+        // own view); a start at the view's own size doubles that (0.68:
+        // the prior still holds the depth the one view leaves open).
+        let view = View {
+            cam: Camera::new(0.25, 0.901932836, 0.0, 270.0, 60.0),
+            bbox: [211, 69, 241, 176],
+            anchor: [-0.56, 0.45, 0.49],
+            yaw: 0.0,
+        };
+        let views = vec![(view, 3)];
+        let fit = |sized_starts: bool| {
+            let p = Problem {
+                views: &views,
+                prior: ([-0.00125, -0.144, 0.03625], [0.36125, 0.02, 0.32625]),
+                free: None,
+                loose_height: false,
+                fixed_height: None,
+                sight: &[],
+                sized_starts,
+            };
+            let b = p.solve();
+            own_view_iou(&views, b)
+        };
+        let (without, with) = (fit(false), fit(true));
+        assert!(with > 0.6, "sized start: IoU {with}, without {without}");
+        assert!(with > without + 0.2, "without {without}, with {with}");
     }
 
     #[test]
@@ -1320,6 +1385,7 @@ mod tests {
             loose_height: false,
             fixed_height: None,
             sight: &[],
+            sized_starts: false,
         };
         let params = [0.0, 0.0, 0.0, half[0].ln(), half[1].ln(), half[2].ln()];
         let plain = p.loss(&params);
