@@ -46,6 +46,19 @@ pub struct View {
     pub yaw: f64,
 }
 
+impl View {
+    /// Where a box whose centre lies `off` from the anchor (the entity's
+    /// frame) is in the world in this view's episode.
+    fn centre(&self, off: [f64; 3]) -> [f64; 3] {
+        let o = to_world(off, self.yaw);
+        [
+            self.anchor[0] + o[0],
+            self.anchor[1] + o[1],
+            self.anchor[2] + o[2],
+        ]
+    }
+}
+
 /// What one train episode tells the atlas.
 #[derive(Debug, Clone)]
 pub enum Observation {
@@ -424,8 +437,7 @@ impl Problem<'_> {
         let (off, half) = unpack(p);
         let mut loss = 0.0;
         for (v, n) in self.views {
-            let o = to_world(off, v.yaw);
-            let c = [v.anchor[0] + o[0], v.anchor[1] + o[1], v.anchor[2] + o[2]];
+            let c = v.centre(off);
             let w = VIEW_WEIGHT * (1.0 + (*n as f64).ln());
             // The camera inside the box sees nothing sensible.
             let cc = v.cam.pos;
@@ -446,8 +458,7 @@ impl Problem<'_> {
             }
         }
         if let (Some((cells, floor_y)), Some((v, _))) = (self.free, self.views.first()) {
-            let o = to_world(off, v.yaw);
-            let c = [v.anchor[0] + o[0], v.anchor[1] + o[1], v.anchor[2] + o[2]];
+            let c = v.centre(off);
             // Nothing reaches below the floor.
             let below = floor_y - 0.02 - (c[1] - half[1]);
             if below > 0.0 {
@@ -547,12 +558,8 @@ impl Problem<'_> {
     /// first views' rays so that it projects onto the stored box's centre
     /// (with [`Problem::sized_starts`], also at the stored box's size).
     fn starts(&self) -> Vec<Params> {
-        let h0 = self.prior.1;
-        let lh = [
-            h0[0].max(0.005).ln(),
-            h0[1].max(0.005).ln(),
-            h0[2].max(0.005).ln(),
-        ];
+        let ln_half = |h: f64| h.max(0.005).ln();
+        let lh = self.prior.1.map(ln_half);
         let p0 = [
             self.prior.0[0],
             self.prior.0[1],
@@ -563,8 +570,7 @@ impl Problem<'_> {
         ];
         let mut out = vec![p0];
         for (v, _) in self.views.iter().take(3) {
-            let o = to_world(self.prior.0, v.yaw);
-            let c = [v.anchor[0] + o[0], v.anchor[1] + o[1], v.anchor[2] + o[2]];
+            let c = v.centre(self.prior.0);
             let depth = v.cam.to_camera(c)[2];
             if depth < 0.1 {
                 continue;
@@ -581,8 +587,8 @@ impl Problem<'_> {
             if self.sized_starts {
                 // The robust loss is flat far from its minimum: from the
                 // prior's size, a thin prior seen as a tall box stays thin.
-                let w = ((b[2] - b[0]) * depth / v.cam.f / 2.0).max(0.005).ln();
-                let h = ((b[3] - b[1]) * depth / v.cam.f / 2.0).max(0.005).ln();
+                let w = ln_half((b[2] - b[0]) * depth / v.cam.f / 2.0);
+                let h = ln_half((b[3] - b[1]) * depth / v.cam.f / 2.0);
                 out.push([d[0], d[1], d[2], w, h, w]);
             }
         }
@@ -727,9 +733,8 @@ fn own_view_iou(views: &[(View, u32)], b: ([f64; 3], [f64; 3])) -> f64 {
     let mut sum = 0.0;
     let mut n = 0.0;
     for (v, k) in views {
-        let o = to_world(b.0, v.yaw);
-        let c = [v.anchor[0] + o[0], v.anchor[1] + o[1], v.anchor[2] + o[2]];
-        let iou = project_box(&v.cam, c, b.1, v.yaw).map_or(0.0, |r| rect_iou(r, rect_of(v.bbox)));
+        let iou = project_box(&v.cam, v.centre(b.0), b.1, v.yaw)
+            .map_or(0.0, |r| rect_iou(r, rect_of(v.bbox)));
         sum += iou * f64::from(*k);
         n += f64::from(*k);
     }
@@ -966,10 +971,9 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
                 prior.1[k] = prior.1[k].min(SURFACE_PRIOR_HALF);
             }
         }
-        let prior = &prior;
         let mut problem = Problem {
             views: &views,
-            prior: *prior,
+            prior,
             free: cells.map(|(_, fy)| (&free[..], *fy)),
             loose_height: surface || crate::scene::BASINS.contains(&class.as_str()),
             fixed_height: None,
