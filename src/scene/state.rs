@@ -292,6 +292,14 @@ pub const SPAWN_TAKEN: f64 = 0.7;
 /// An object fits a spawn point where train put one this much (metres of
 /// footprint half extent) smaller.
 pub const SPAWN_FIT: f64 = 0.01;
+/// Train's puts into a receptacle (under any key) whose places lie within
+/// this much (metres, on every axis) of a spawn point are its support.
+pub const SPAWN_SUPPORT_RADIUS: f64 = 0.05;
+/// Metres of distance to the agent that each unit of `ln(1 + support)`
+/// is worth when the spawn points of a put no train put shares are
+/// ordered: a point many puts ended at is a grid point THOR uses, where a
+/// point seen once may be a stray back-projection.
+pub const SPAWN_SUPPORT_WEIGHT: f64 = 0.05;
 /// An object the expert takes out of a receptacle lies in it when its
 /// centre is within the receptacle's largest half extent plus this much
 /// (metres) of the receptacle's centre on every axis.
@@ -492,12 +500,15 @@ impl SceneState {
     }
 
     /// Where the atlas puts `o` into receptacle `r` by an agent at `pose`
-    /// (centred at `agent`). A put key train saw: the first of its placed
-    /// centres (most often first) no other object of the scene takes.
-    /// Else THOR's PutObject replayed on the receptacle's spawn points: the
-    /// nearest one to the agent where `o` fits (train put an object as
-    /// large there) and no other object lies (the nearest where it fits
-    /// when every one is taken). `None` when the atlas knows neither.
+    /// (centred at `agent`). A put key train saw: of its placed centres no
+    /// other object of the scene takes (all of them when every one is
+    /// taken), one of those train's puts left the object at most often,
+    /// the nearest to the agent among them. Else THOR's PutObject replayed
+    /// on the receptacle's spawn points: the nearest one to the agent where
+    /// `o` fits (train put an object as large there) and no other object
+    /// lies (the nearest where it fits when every one is taken), nearness
+    /// discounted by the point's support ([`SPAWN_SUPPORT_WEIGHT`]). `None`
+    /// when the atlas knows neither.
     fn spawn_point(&self, o: usize, r: usize, pose: &Pose, agent: [f64; 3]) -> Option<[f64; 3]> {
         let plan = self.scene.atlas.as_ref()?;
         let oh = self.scene.objects[o].half;
@@ -523,10 +534,27 @@ impl SceneState {
             pose,
             &self.scene.objects[o].class,
         );
+        let d2 = |p: &[f64; 3]| {
+            (p[0] - agent[0]).powi(2) + (p[1] - agent[1]).powi(2) + (p[2] - agent[2]).powi(2)
+        };
         if let Some(placed) = plan.puts.get(&key) {
-            let pts: Vec<[f64; 3]> = placed.iter().map(|p| [p[0], p[1], p[2]]).collect();
-            if let Some(p) = pts.iter().find(|p| !taken(p)).or(pts.first()) {
-                return Some(*p);
+            let free: Vec<&[f64; 4]> = placed
+                .iter()
+                .filter(|p| !taken(&[p[0], p[1], p[2]]))
+                .collect();
+            let pool = if free.is_empty() {
+                placed.iter().collect()
+            } else {
+                free
+            };
+            let most = pool.iter().map(|p| p[3]).fold(f64::NEG_INFINITY, f64::max);
+            let best = pool
+                .iter()
+                .filter(|p| p[3] == most)
+                .map(|p| [p[0], p[1], p[2]])
+                .min_by(|a, b| d2(a).total_cmp(&d2(b)));
+            if let Some(p) = best {
+                return Some(p);
             }
         }
         let all = plan.spawns.get(&self.scene.objects[r].id)?;
@@ -540,11 +568,30 @@ impl SceneState {
         } else {
             fits
         };
-        let d2 = |p: &[f64; 3]| {
-            (p[0] - agent[0]).powi(2) + (p[1] - agent[1]).powi(2) + (p[2] - agent[2]).powi(2)
-        };
+        // Each point's support: train's puts into this receptacle, under
+        // any key, that ended near it.
+        let prefix = format!("{}@", self.scene.objects[r].id);
+        let mut support = vec![0.0f64; points.len()];
+        for (_, placed) in plan
+            .puts
+            .range(prefix.clone()..)
+            .take_while(|(k, _)| k.starts_with(&prefix))
+        {
+            for q in placed {
+                for (n, p) in support.iter_mut().zip(&points) {
+                    if (0..3).all(|i| (q[i] - p[i]).abs() < SPAWN_SUPPORT_RADIUS) {
+                        *n += q[3];
+                    }
+                }
+            }
+        }
+        let score: Vec<f64> = points
+            .iter()
+            .zip(&support)
+            .map(|(p, n)| d2(p).sqrt() - SPAWN_SUPPORT_WEIGHT * n.ln_1p())
+            .collect();
         let mut order: Vec<usize> = (0..points.len()).collect();
-        order.sort_by(|&a, &b| d2(&points[a]).total_cmp(&d2(&points[b])).then(a.cmp(&b)));
+        order.sort_by(|&a, &b| score[a].total_cmp(&score[b]).then(a.cmp(&b)));
         let first = *order.first()?;
         Some(
             order
@@ -1059,6 +1106,64 @@ mod tests {
         step(&mut s, &ep, 0, &rules);
         step(&mut s, &ep, 1, &rules);
         near(s.object(BOWL).unwrap().center, [0.9, 0.94, 0.3]);
+    }
+
+    #[test]
+    fn of_a_put_keys_most_frequent_places_the_nearest_is_taken() {
+        let ep = episode(&[
+            (Action::PickupObject, Some(BOWL), None),
+            (Action::PutObject, Some(BOWL), Some(COUNTER)),
+        ]);
+        let rules = table();
+        let mut sc = atlas_scene();
+        let key = crate::scene::atlas::put_key(COUNTER, &POSE, "Bowl");
+        // Two places train's puts reached three times each, and a nearer
+        // one reached once: the nearer of the two.
+        std::sync::Arc::make_mut(sc.atlas.as_mut().unwrap())
+            .puts
+            .insert(
+                key,
+                vec![
+                    [1.1, 0.94, -0.1, 3.0],
+                    [0.7, 0.94, 0.1, 3.0],
+                    [0.5, 0.94, 0.0, 1.0],
+                ],
+            );
+        let mut s = SceneState::new(sc, &ep);
+        step(&mut s, &ep, 0, &rules);
+        step(&mut s, &ep, 1, &rules);
+        near(s.object(BOWL).unwrap().center, [0.7, 0.94, 0.1]);
+    }
+
+    #[test]
+    fn a_spawn_point_many_puts_reached_is_worth_a_few_centimetres() {
+        let ep = episode(&[
+            (Action::PickupObject, Some(BOWL), None),
+            (Action::PutObject, Some(BOWL), Some(COUNTER)),
+        ]);
+        let rules = table();
+        let with_support = |n: f64| {
+            let mut sc = atlas_scene();
+            let plan = std::sync::Arc::make_mut(sc.atlas.as_mut().unwrap());
+            plan.spawns.insert(
+                COUNTER.into(),
+                vec![[0.6, 0.94, 0.0, 0.2], [0.7, 0.94, 0.0, 0.2]],
+            );
+            // Puts of another class, from another pose: not the bowl's key.
+            let other = Pose { gx: 2, ..POSE };
+            plan.puts.insert(
+                crate::scene::atlas::put_key(COUNTER, &other, "Mug"),
+                vec![[0.71, 0.95, 0.01, n]],
+            );
+            let mut s = SceneState::new(sc, &ep);
+            step(&mut s, &ep, 0, &rules);
+            step(&mut s, &ep, 1, &rules);
+            s.object(BOWL).unwrap().center
+        };
+        // One put there: 0.05 ln 2 = 3.5 cm, less than the 10 cm between.
+        near(with_support(1.0), [0.6, 0.94, 0.0]);
+        // Twenty: 0.05 ln 21 = 15 cm.
+        near(with_support(20.0), [0.7, 0.94, 0.0]);
     }
 
     #[test]
