@@ -30,7 +30,7 @@ use crate::scene::state::{is_slice_id, EpisodeScene, Placed};
 use crate::scene::{Kind, Scene};
 
 /// Version of the atlas fitting method, recorded in the atlas.
-pub const FIT_VERSION: u32 = 5;
+pub const FIT_VERSION: u32 = 6;
 
 /// One stored box of an entity from a known camera; the entity's frame
 /// there is `anchor` (its id position or pivot) turned by `yaw`.
@@ -254,6 +254,27 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
                 let whole = t.rsplit_once('|').map(|(w, _)| w.to_string());
                 let index = t.rsplit_once('_').and_then(|(_, n)| n.parse::<u32>().ok());
                 let first = action == Action::PickupObject && !picked.contains(t);
+                // A slice put into a static receptacle and picked up again:
+                // a put like any other, the slice with its class's box (as
+                // the scene draws a slice put elsewhere), turned as its
+                // whole.
+                if let (Some((r, key)), Action::PickupObject, false) =
+                    (put_in.get(t), action, first)
+                {
+                    let yaw = whole
+                        .as_ref()
+                        .and_then(|w| movable.get(w))
+                        .map_or(0.0, |m| m.2);
+                    out.push(Observation::Put {
+                        receptacle: r.clone(),
+                        key: key.clone(),
+                        asset: None,
+                        half: rules.half(&crate::scene::class_of(t)),
+                        yaw,
+                        cam,
+                        bbox,
+                    });
+                }
                 if let (Some(w), Some(index), true) = (whole, index, first) {
                     if let (Some(asset), Some((pivot, yaw)), Some((c, _))) = (
                         sliced.get(&w),
@@ -1246,6 +1267,44 @@ mod tests {
             assert!((o[k] - off[k]).abs() < tol, "offset {o:?}");
             assert!((h[k] - half[k]).abs() < tol, "half {h:?}");
         }
+    }
+
+    #[test]
+    fn a_slice_picked_up_again_where_it_was_put_is_a_put() {
+        use crate::scene::state::tests::{episode, scene, COUNTER};
+        let slice = "Apple|-01.00|+00.95|+00.00|AppleSliced_1";
+        let mut ep = episode(&[
+            (Action::PickupObject, Some(slice), None),
+            (Action::PutObject, Some(slice), Some(COUNTER)),
+            (Action::PickupObject, Some(slice), None),
+        ]);
+        for it in &mut ep.interactions {
+            it.bbox = Some([140, 150, 160, 170]);
+        }
+        let rules = SizeTable::empty();
+        let puts: Vec<_> = observations(&ep, scene(), &rules)
+            .into_iter()
+            .filter_map(|o| match o {
+                Observation::Put {
+                    receptacle,
+                    key,
+                    asset,
+                    half,
+                    ..
+                } => Some((receptacle, key, asset, half)),
+                _ => None,
+            })
+            .collect();
+        let (poses, _) = replay(&ep);
+        assert_eq!(
+            puts,
+            [(
+                COUNTER.to_string(),
+                put_key(COUNTER, &poses[1], "AppleSliced"),
+                None,
+                rules.half("AppleSliced"),
+            )]
+        );
     }
 
     #[test]

@@ -814,12 +814,12 @@ impl<'a> EpisodeScene<'a> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::alfred::traj::{LowAction, Subgoal};
     use crate::scene::sizes::SizeTable;
 
-    const COUNTER: &str = "CounterTop|+01.00|+00.90|+00.00";
+    pub(crate) const COUNTER: &str = "CounterTop|+01.00|+00.90|+00.00";
     const BOWL: &str = "Bowl|-01.00|+00.90|+00.00";
     const APPLE: &str = "Apple|-01.00|+00.95|+00.00";
     const FRIDGE: &str = "Fridge|+00.00|+00.00|+02.00";
@@ -840,7 +840,8 @@ mod tests {
 
     /// A counter slab east of the agent, a bowl with an apple in it west of
     /// it, a fridge north; the agent stands at the origin.
-    fn scene() -> Scene {
+    /// A counter with a bowl holding an apple, and a fridge.
+    pub(crate) fn scene() -> Scene {
         Scene {
             objects: vec![
                 object(COUNTER, [1.0, 0.87, 0.0], [0.5, 0.03, 0.5]),
@@ -852,7 +853,9 @@ mod tests {
         }
     }
 
-    fn episode(actions: &[(Action, Option<&str>, Option<&str>)]) -> Episode {
+    /// An episode of these (action, object, receptacle) interactions, all
+    /// at the start pose, without boxes.
+    pub(crate) fn episode(actions: &[(Action, Option<&str>, Option<&str>)]) -> Episode {
         let sub = Subgoal {
             planner_action: "PickupObject".into(),
             discrete_action: "PickupObject".into(),
