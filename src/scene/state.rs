@@ -1057,94 +1057,75 @@ pub(crate) mod tests {
         assert!((0..3).all(|k| (a[k] - b[k]).abs() < 1e-9), "{a:?} vs {b:?}");
     }
 
-    #[test]
-    fn a_put_lands_on_the_nearest_free_spawn_point_where_it_fits() {
+    /// Where the bowl lands when the expert picks it up and puts it onto
+    /// the counter, at [`POSE`], in scene `sc`.
+    fn bowl_put_onto_the_counter(sc: Scene) -> [f64; 3] {
         let ep = episode(&[
             (Action::PickupObject, Some(BOWL), None),
             (Action::PutObject, Some(BOWL), Some(COUNTER)),
         ]);
         let rules = table();
-        // The bowl (half width 0.1) does not fit the nearest-but-one point
-        // (train put only 0.05 m objects there): the nearest is (0.6, 0, 0).
-        let mut s = SceneState::new(atlas_scene(), &ep);
-        step(&mut s, &ep, 0, &rules);
-        step(&mut s, &ep, 1, &rules);
-        near(s.object(BOWL).unwrap().center, [0.6, 0.94, 0.0]);
-        // A mug already standing at (0.6, 0, 0) takes that point: the next
-        // one where the bowl fits.
-        let mut sc = atlas_scene();
-        sc.objects.push(object(
-            "Mug|+00.60|+00.90|+00.00",
-            [0.6, 0.95, 0.0],
-            [0.05, 0.05, 0.05],
-        ));
         let mut s = SceneState::new(sc, &ep);
         step(&mut s, &ep, 0, &rules);
         step(&mut s, &ep, 1, &rules);
-        near(s.object(BOWL).unwrap().center, [1.3, 0.94, 0.2]);
+        s.object(BOWL).unwrap().center
+    }
+
+    /// [`atlas_scene`] with the put key of the bowl onto the counter at
+    /// [`POSE`] holding these places.
+    fn with_bowl_key(places: Vec<[f64; 4]>) -> Scene {
+        let mut sc = atlas_scene();
+        let key = crate::scene::atlas::put_key(COUNTER, &POSE, "Bowl");
+        std::sync::Arc::make_mut(sc.atlas.as_mut().unwrap())
+            .puts
+            .insert(key, places);
+        sc
+    }
+
+    /// A mug standing at `at` on the counter.
+    fn mug_at(at: [f64; 3]) -> SceneObject {
+        object(
+            &format!("Mug|{:+06.2}|+00.90|{:+06.2}", at[0], at[2]),
+            at,
+            [0.05, 0.05, 0.05],
+        )
+    }
+
+    #[test]
+    fn a_put_lands_on_the_nearest_free_spawn_point_where_it_fits() {
+        // The bowl (half width 0.1) does not fit the nearest-but-one point
+        // (train put only 0.05 m objects there): the nearest is (0.6, 0, 0).
+        near(bowl_put_onto_the_counter(atlas_scene()), [0.6, 0.94, 0.0]);
+        // A mug already standing at (0.6, 0, 0) takes that point: the next
+        // one where the bowl fits.
+        let mut sc = atlas_scene();
+        sc.objects.push(mug_at([0.6, 0.95, 0.0]));
+        near(bowl_put_onto_the_counter(sc), [1.3, 0.94, 0.2]);
     }
 
     #[test]
     fn a_put_key_train_saw_takes_its_most_frequent_free_place() {
-        let ep = episode(&[
-            (Action::PickupObject, Some(BOWL), None),
-            (Action::PutObject, Some(BOWL), Some(COUNTER)),
-        ]);
-        let rules = table();
-        let mut sc = atlas_scene();
-        let key = crate::scene::atlas::put_key(COUNTER, &POSE, "Bowl");
-        std::sync::Arc::make_mut(sc.atlas.as_mut().unwrap())
-            .puts
-            .insert(key, vec![[1.1, 0.94, -0.1, 3.0], [0.9, 0.94, 0.3, 1.0]]);
-        let mut s = SceneState::new(sc.clone(), &ep);
-        step(&mut s, &ep, 0, &rules);
-        step(&mut s, &ep, 1, &rules);
-        near(s.object(BOWL).unwrap().center, [1.1, 0.94, -0.1]);
-        sc.objects.push(object(
-            "Mug|+01.10|+00.90|-00.10",
-            [1.1, 0.95, -0.1],
-            [0.05, 0.05, 0.05],
-        ));
-        let mut s = SceneState::new(sc, &ep);
-        step(&mut s, &ep, 0, &rules);
-        step(&mut s, &ep, 1, &rules);
-        near(s.object(BOWL).unwrap().center, [0.9, 0.94, 0.3]);
+        let sc = with_bowl_key(vec![[1.1, 0.94, -0.1, 3.0], [0.9, 0.94, 0.3, 1.0]]);
+        near(bowl_put_onto_the_counter(sc.clone()), [1.1, 0.94, -0.1]);
+        let mut sc = sc;
+        sc.objects.push(mug_at([1.1, 0.95, -0.1]));
+        near(bowl_put_onto_the_counter(sc), [0.9, 0.94, 0.3]);
     }
 
     #[test]
     fn of_a_put_keys_most_frequent_places_the_nearest_is_taken() {
-        let ep = episode(&[
-            (Action::PickupObject, Some(BOWL), None),
-            (Action::PutObject, Some(BOWL), Some(COUNTER)),
-        ]);
-        let rules = table();
-        let mut sc = atlas_scene();
-        let key = crate::scene::atlas::put_key(COUNTER, &POSE, "Bowl");
         // Two places train's puts reached three times each, and a nearer
         // one reached once: the nearer of the two.
-        std::sync::Arc::make_mut(sc.atlas.as_mut().unwrap())
-            .puts
-            .insert(
-                key,
-                vec![
-                    [1.1, 0.94, -0.1, 3.0],
-                    [0.7, 0.94, 0.1, 3.0],
-                    [0.5, 0.94, 0.0, 1.0],
-                ],
-            );
-        let mut s = SceneState::new(sc, &ep);
-        step(&mut s, &ep, 0, &rules);
-        step(&mut s, &ep, 1, &rules);
-        near(s.object(BOWL).unwrap().center, [0.7, 0.94, 0.1]);
+        let sc = with_bowl_key(vec![
+            [1.1, 0.94, -0.1, 3.0],
+            [0.7, 0.94, 0.1, 3.0],
+            [0.5, 0.94, 0.0, 1.0],
+        ]);
+        near(bowl_put_onto_the_counter(sc), [0.7, 0.94, 0.1]);
     }
 
     #[test]
     fn a_spawn_point_many_puts_reached_is_worth_a_few_centimetres() {
-        let ep = episode(&[
-            (Action::PickupObject, Some(BOWL), None),
-            (Action::PutObject, Some(BOWL), Some(COUNTER)),
-        ]);
-        let rules = table();
         let with_support = |n: f64| {
             let mut sc = atlas_scene();
             let plan = std::sync::Arc::make_mut(sc.atlas.as_mut().unwrap());
@@ -1158,10 +1139,7 @@ pub(crate) mod tests {
                 crate::scene::atlas::put_key(COUNTER, &other, "Mug"),
                 vec![[0.71, 0.95, 0.01, n]],
             );
-            let mut s = SceneState::new(sc, &ep);
-            step(&mut s, &ep, 0, &rules);
-            step(&mut s, &ep, 1, &rules);
-            s.object(BOWL).unwrap().center
+            bowl_put_onto_the_counter(sc)
         };
         // One put there: 0.05 ln 2 = 3.5 cm, less than the 10 cm between.
         near(with_support(1.0), [0.6, 0.94, 0.0]);
