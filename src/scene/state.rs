@@ -840,7 +840,6 @@ pub(crate) mod tests {
 
     /// A counter slab east of the agent, a bowl with an apple in it west of
     /// it, a fridge north; the agent stands at the origin.
-    /// A counter with a bowl holding an apple, and a fridge.
     pub(crate) fn scene() -> Scene {
         Scene {
             objects: vec![
