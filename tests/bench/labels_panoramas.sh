@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # Benchmark: `labels --panoramas` memory against the number of episodes.
-# Labels the valid splits only, then every episode, against the same
-# panorama table, and prints each run's time and peak RSS: the merge walk
-# holds one episode's views at a time, so the two peaks stay close.
+# Labels the valid splits only, train only, then every episode, against
+# the same panorama table, and prints each run's time and peak RSS: the
+# merge walk holds one episode's views at a time, so the peak follows the
+# largest episode of the selection (train's are the largest), not the
+# number of episodes.
 #
 #   tests/bench/labels_panoramas.sh DATA_ROOT LAYOUTS [PANORAMAS_DIR]
 #
@@ -26,5 +28,6 @@ measure() {  # name, labels arguments...
   awk -v n="$name" -v s="$secs" -v kb="$kb" 'BEGIN { printf "labels --panoramas, %-12s %7.2f s  peak RSS %5.0f MB\n", n, s, kb / 1024 }'
 }
 measure valid-splits --splits valid_seen,valid_unseen
+measure train-only --splits train
 measure every-split
 rm -rf "$tmp"
