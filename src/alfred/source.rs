@@ -78,7 +78,13 @@ fn sorted_dirs(dir: &Path) -> std::io::Result<Vec<(String, PathBuf)>> {
         if name.starts_with('.') {
             continue;
         }
-        if entry.path().is_dir() {
+        // The entry's own type needs no stat; a symlink is followed.
+        let is_dir = match entry.file_type() {
+            Ok(t) if t.is_symlink() => entry.path().is_dir(),
+            Ok(t) => t.is_dir(),
+            Err(_) => false,
+        };
+        if is_dir {
             out.push((name, entry.path()));
         }
     }
@@ -257,6 +263,11 @@ impl From<ReadError> for Rejection {
 /// Opens a regular file for reading without ever blocking (a FIFO is
 /// refused, not waited on) and checks its size against `cap` bytes.
 pub fn open_regular(path: &Path, cap: u64) -> Result<(std::fs::File, u64), ReadError> {
+    open_regular_sized(path, cap).map(|(file, _, cap)| (file, cap))
+}
+
+/// [`open_regular`] with the file's size at the check.
+fn open_regular_sized(path: &Path, cap: u64) -> Result<(std::fs::File, u64, u64), ReadError> {
     use std::os::unix::fs::OpenOptionsExt;
     /// Linux's O_NONBLOCK: opening a FIFO returns at once.
     const O_NONBLOCK: i32 = 0o4000;
@@ -288,7 +299,7 @@ pub fn open_regular(path: &Path, cap: u64) -> Result<(std::fs::File, u64), ReadE
             cap,
         });
     }
-    Ok((file, cap))
+    Ok((file, meta.len(), cap))
 }
 
 thread_local! {
@@ -305,27 +316,58 @@ pub fn with_file_bytes<R>(
     cap: u64,
     f: impl FnOnce(&[u8]) -> R,
 ) -> Result<R, ReadError> {
-    use std::io::Read;
-    let (file, cap) = open_regular(path, cap)?;
+    let (mut file, size, cap) = open_regular_sized(path, cap)?;
     READ_BUF.with(|cell| {
         let mut buf = cell.borrow_mut();
-        buf.clear();
-        // A file that grows after the size check is still cut at the cap.
-        file.take(cap + 1)
-            .read_to_end(&mut buf)
-            .map_err(ReadError::Read)?;
-        if buf.len() as u64 > cap {
-            return Err(ReadError::TooLarge {
-                size: buf.len() as u64,
-                cap,
-            });
-        }
-        let out = f(&buf);
-        if buf.capacity() > 64 << 20 {
+        let filled = read_capped(&mut file, size, cap, &mut buf)?;
+        let out = f(&buf[..filled]);
+        if buf.len() > 64 << 20 {
             *buf = Vec::new();
         }
         Ok(out)
     })
+}
+
+/// Reads `r` to its end into `buf` (whose length is kept as a zeroed,
+/// reusable capacity) and returns how many bytes it holds: straight into
+/// the buffer, sized from `size` (the stat's: one read and the one that
+/// finds the end, where `read_to_end` would start at 8 KB and double). A
+/// source that holds more than `size` (a file that grew after its stat) is
+/// still cut at `cap`: more is `TooLarge`.
+fn read_capped(
+    r: &mut impl std::io::Read,
+    size: u64,
+    cap: u64,
+    buf: &mut Vec<u8>,
+) -> Result<usize, ReadError> {
+    let limit = usize::try_from(cap.saturating_add(1)).unwrap_or(usize::MAX);
+    let mut filled = 0usize;
+    loop {
+        if filled >= buf.len().min(limit) {
+            if filled >= limit {
+                break;
+            }
+            let want = usize::try_from(size)
+                .unwrap_or(usize::MAX)
+                .saturating_add(1);
+            let grown = want.max(filled + 8192).max(buf.len() * 2).min(limit);
+            buf.resize(grown, 0);
+        }
+        let end = buf.len().min(limit);
+        match r.read(&mut buf[filled..end]) {
+            Ok(0) => break,
+            Ok(n) => filled += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(ReadError::Read(e)),
+        }
+    }
+    if filled as u64 > cap {
+        return Err(ReadError::TooLarge {
+            size: filled as u64,
+            cap,
+        });
+    }
+    Ok(filled)
 }
 
 /// A train or valid episode must have a plan (contract §1); test episodes
@@ -392,8 +434,13 @@ where
     let window = per_job.max(1) * jobs;
     let next = AtomicUsize::new(0);
     let stop = AtomicBool::new(false);
-    // The index of the item `sink` waits for, and its change signalled.
-    let sunk = (Mutex::new(0usize), Condvar::new());
+    // The index of the item `sink` waits for, with the number of workers
+    // waiting for it to move, and its change signalled; `ahead` mirrors
+    // the index, so a worker inside the window goes on without the lock
+    // and `sink` signals only when a worker waits (each signal is a
+    // system call).
+    let sunk = (Mutex::new((0usize, 0usize)), Condvar::new());
+    let ahead = AtomicUsize::new(0);
     let halt = || {
         stop.store(true, Ordering::SeqCst);
         let _guard = sunk.0.lock().unwrap_or_else(|e| e.into_inner());
@@ -413,7 +460,7 @@ where
     std::thread::scope(|scope| {
         for _ in 0..jobs {
             let tx = tx.clone();
-            let (next, stop, sunk, f, halt) = (&next, &stop, &sunk, &f, &halt);
+            let (next, stop, sunk, ahead, f, halt) = (&next, &stop, &sunk, &ahead, &f, &halt);
             scope.spawn(move || {
                 let _guard = OnPanic(halt);
                 loop {
@@ -421,11 +468,14 @@ where
                     if i >= items.len() {
                         return;
                     }
-                    let mut at = sunk.0.lock().unwrap_or_else(|e| e.into_inner());
-                    while i >= *at + window && !stop.load(Ordering::SeqCst) {
-                        at = sunk.1.wait(at).unwrap_or_else(|e| e.into_inner());
+                    if i >= ahead.load(Ordering::SeqCst) + window {
+                        let mut at = sunk.0.lock().unwrap_or_else(|e| e.into_inner());
+                        at.1 += 1;
+                        while i >= at.0 + window && !stop.load(Ordering::SeqCst) {
+                            at = sunk.1.wait(at).unwrap_or_else(|e| e.into_inner());
+                        }
+                        at.1 -= 1;
                     }
-                    drop(at);
                     if stop.load(Ordering::SeqCst) {
                         return;
                     }
@@ -448,8 +498,11 @@ where
                 want += 1;
                 {
                     let mut at = sunk.0.lock().unwrap_or_else(|e| e.into_inner());
-                    *at = want;
-                    sunk.1.notify_all();
+                    at.0 = want;
+                    ahead.store(want, Ordering::SeqCst);
+                    if at.1 > 0 {
+                        sunk.1.notify_all();
+                    }
                 }
                 if let Err(e) = sink(r) {
                     halt();
@@ -535,6 +588,45 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A reader that hands out at most `n` bytes a call.
+    struct Trickle<'a>(&'a [u8], usize);
+    impl std::io::Read for Trickle<'_> {
+        fn read(&mut self, out: &mut [u8]) -> std::io::Result<usize> {
+            let n = out.len().min(self.1).min(self.0.len());
+            out[..n].copy_from_slice(&self.0[..n]);
+            self.0 = &self.0[n..];
+            Ok(n)
+        }
+    }
+
+    #[test]
+    fn read_capped_reads_whole_through_a_reused_buffer_and_cuts_growth_at_the_cap() {
+        let big: Vec<u8> = (0..100_000u32).map(|i| (i % 251) as u8).collect();
+        let mut buf = Vec::new();
+        // The stat's size, in short reads; then a smaller file through the
+        // same (larger) buffer; then one larger than its stat said.
+        let n = read_capped(
+            &mut Trickle(&big, 7_000),
+            big.len() as u64,
+            1 << 20,
+            &mut buf,
+        )
+        .unwrap();
+        assert_eq!(&buf[..n], &big[..]);
+        let n = read_capped(&mut Trickle(b"{}", 64), 2, 1 << 20, &mut buf).unwrap();
+        assert_eq!(&buf[..n], b"{}");
+        let n = read_capped(&mut Trickle(&big, 1 << 20), 10, 1 << 20, &mut buf).unwrap();
+        assert_eq!(&buf[..n], &big[..]);
+        // A file that grew past the cap after its stat: cut at cap + 1.
+        match read_capped(&mut Trickle(&big, 1 << 20), 10, 50_000, &mut buf) {
+            Err(ReadError::TooLarge { size, cap }) => assert_eq!((size, cap), (50_001, 50_000)),
+            other => panic!("{:?}", other.map(|_| ())),
+        }
+        // The cap exactly: read whole.
+        let n = read_capped(&mut Trickle(&big, 1 << 20), 10, 100_000, &mut buf).unwrap();
+        assert_eq!(n, 100_000);
+    }
 
     #[test]
     fn ordered_map_keeps_order() {
