@@ -143,7 +143,13 @@ fn table_info(dir: &Path, with_moments: bool) -> Result<Option<TableInfo>, IoErr
                 .map(|c| c.as_list::<i32>());
             for i in 0..batch.num_rows() {
                 let s = split.value(i);
-                *info.rows.entry(s.to_string()).or_default() += 1;
+                // Looked up by the borrowed value: no key string per row.
+                match info.rows.get_mut(s) {
+                    Some(n) => *n += 1,
+                    None => {
+                        info.rows.insert(s.to_string(), 1);
+                    }
+                }
                 if !splits.contains(s) {
                     splits.insert(s.to_string());
                 }
@@ -152,7 +158,10 @@ fn table_info(dir: &Path, with_moments: bool) -> Result<Option<TableInfo>, IoErr
                 let row = row.as_fixed_size_list();
                 let values = row.values().as_primitive::<Float32Type>();
                 for which in [s, "all"] {
-                    let m = info.moments.entry(which.to_string()).or_default();
+                    if !info.moments.contains_key(which) {
+                        info.moments.insert(which.to_string(), Moments::default());
+                    }
+                    let m = info.moments.get_mut(which).expect("inserted above");
                     m.n += row.len() as u64;
                     for (k, v) in values.values().iter().enumerate() {
                         let v = *v as f64;

@@ -68,7 +68,7 @@ pub fn episode_labels(
     let held = held_objects(ep);
     let mut goal_vals: Vec<Option<(f64, f64, f64)>> = Vec::with_capacity(n);
     for (t, (a, pose)) in ep.low.iter().zip(&poses).enumerate() {
-        held_b.append_option(held[t].as_deref());
+        held_b.append_option(held[t]);
         let sub = &ep.subgoals[a.high_idx];
         split_b.append_value(split);
         task_b.append_value(&ep.task_id);

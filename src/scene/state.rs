@@ -343,14 +343,14 @@ fn reached_into(scene: &mut Scene, index: &HashMap<String, usize>, ep: &Episode)
 
 /// The object held before each step (`steps.held_object`): set by a
 /// `PickupObject`, cleared by a `PutObject`, as in [`SceneState`].
-pub fn held_objects(ep: &Episode) -> Vec<Option<String>> {
+pub fn held_objects(ep: &Episode) -> Vec<Option<&str>> {
     let by_t: HashMap<usize, &Interaction> = ep.interactions.iter().map(|i| (i.t, i)).collect();
-    let mut held: Option<String> = None;
+    let mut held: Option<&str> = None;
     let mut out = Vec::with_capacity(ep.low.len());
     for (t, a) in ep.low.iter().enumerate() {
-        out.push(held.clone());
-        match (a.action, by_t.get(&t).and_then(|i| i.object_id.as_ref())) {
-            (Action::PickupObject, Some(o)) => held = Some(o.clone()),
+        out.push(held);
+        match (a.action, by_t.get(&t).and_then(|i| i.object_id.as_deref())) {
+            (Action::PickupObject, Some(o)) => held = Some(o),
             (Action::PutObject, _) => held = None,
             _ => {}
         }
@@ -1479,17 +1479,12 @@ pub(crate) mod tests {
             (Action::PickupObject, Some(APPLE), None),
         ]);
         let held = held_objects(&ep);
-        assert_eq!(
-            held,
-            [None, None, Some(BOWL.to_string()), None]
-                .into_iter()
-                .collect::<Vec<_>>()
-        );
+        assert_eq!(held, [None, None, Some(BOWL), None]);
         let poses = vec![POSE; 4];
         let rules = table();
         let mut walk = EpisodeScene::new(&ep, scene(), &poses, &rules);
         for (t, h) in held.iter().enumerate() {
-            assert_eq!(walk.at(t).held(), h.as_deref(), "step {t}");
+            assert_eq!(walk.at(t).held(), *h, "step {t}");
         }
         assert_eq!(walk.at(4).held(), Some(APPLE));
     }
