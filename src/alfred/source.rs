@@ -261,13 +261,9 @@ impl From<ReadError> for Rejection {
 }
 
 /// Opens a regular file for reading without ever blocking (a FIFO is
-/// refused, not waited on) and checks its size against `cap` bytes.
+/// refused, not waited on) and checks its size against `cap` bytes; returns
+/// the file and its size at the check.
 pub fn open_regular(path: &Path, cap: u64) -> Result<(std::fs::File, u64), ReadError> {
-    open_regular_sized(path, cap).map(|(file, _, cap)| (file, cap))
-}
-
-/// [`open_regular`] with the file's size at the check.
-fn open_regular_sized(path: &Path, cap: u64) -> Result<(std::fs::File, u64, u64), ReadError> {
     use std::os::unix::fs::OpenOptionsExt;
     /// Linux's O_NONBLOCK: opening a FIFO returns at once.
     const O_NONBLOCK: i32 = 0o4000;
@@ -299,7 +295,7 @@ fn open_regular_sized(path: &Path, cap: u64) -> Result<(std::fs::File, u64, u64)
             cap,
         });
     }
-    Ok((file, meta.len(), cap))
+    Ok((file, meta.len()))
 }
 
 thread_local! {
@@ -316,7 +312,7 @@ pub fn with_file_bytes<R>(
     cap: u64,
     f: impl FnOnce(&[u8]) -> R,
 ) -> Result<R, ReadError> {
-    let (mut file, size, cap) = open_regular_sized(path, cap)?;
+    let (mut file, size) = open_regular(path, cap)?;
     READ_BUF.with(|cell| {
         let mut buf = cell.borrow_mut();
         let filled = read_capped(&mut file, size, cap, &mut buf)?;
