@@ -430,17 +430,16 @@ where
     let window = per_job.max(1) * jobs;
     let next = AtomicUsize::new(0);
     let stop = AtomicBool::new(false);
-    // The index of the item `sink` waits for, with the number of workers
-    // waiting for it to move, and its change signalled; `ahead` mirrors
-    // the index, so a worker inside the window goes on without the lock
-    // and `sink` signals only when a worker waits (each signal is a
-    // system call).
-    let sunk = (Mutex::new((0usize, 0usize)), Condvar::new());
-    let ahead = AtomicUsize::new(0);
+    // The index of the item `sink` waits for: a worker inside the window
+    // goes on without a lock. The workers waiting for it to move are
+    // counted under the mutex, where `sink` moves it, so it signals only
+    // when one waits (each signal is a system call).
+    let sunk = AtomicUsize::new(0);
+    let waiting = (Mutex::new(0usize), Condvar::new());
     let halt = || {
         stop.store(true, Ordering::SeqCst);
-        let _guard = sunk.0.lock().unwrap_or_else(|e| e.into_inner());
-        sunk.1.notify_all();
+        let _guard = waiting.0.lock().unwrap_or_else(|e| e.into_inner());
+        waiting.1.notify_all();
     };
     /// Stops the workers when its thread unwinds (a panic in `f` or in
     /// `sink`), so none waits for an item or a writer that will never come.
@@ -456,7 +455,7 @@ where
     std::thread::scope(|scope| {
         for _ in 0..jobs {
             let tx = tx.clone();
-            let (next, stop, sunk, ahead, f, halt) = (&next, &stop, &sunk, &ahead, &f, &halt);
+            let (next, stop, sunk, waiting, f, halt) = (&next, &stop, &sunk, &waiting, &f, &halt);
             scope.spawn(move || {
                 let _guard = OnPanic(halt);
                 loop {
@@ -464,13 +463,15 @@ where
                     if i >= items.len() {
                         return;
                     }
-                    if i >= ahead.load(Ordering::SeqCst) + window {
-                        let mut at = sunk.0.lock().unwrap_or_else(|e| e.into_inner());
-                        at.1 += 1;
-                        while i >= at.0 + window && !stop.load(Ordering::SeqCst) {
-                            at = sunk.1.wait(at).unwrap_or_else(|e| e.into_inner());
+                    if i >= sunk.load(Ordering::SeqCst) + window {
+                        let mut n = waiting.0.lock().unwrap_or_else(|e| e.into_inner());
+                        *n += 1;
+                        while i >= sunk.load(Ordering::SeqCst) + window
+                            && !stop.load(Ordering::SeqCst)
+                        {
+                            n = waiting.1.wait(n).unwrap_or_else(|e| e.into_inner());
                         }
-                        at.1 -= 1;
+                        *n -= 1;
                     }
                     if stop.load(Ordering::SeqCst) {
                         return;
@@ -486,18 +487,17 @@ where
         let _guard = OnPanic(&halt);
         // Results come in any order: each waits here until those before it
         // have gone to `sink`.
-        let mut waiting = std::collections::BTreeMap::new();
+        let mut done = std::collections::BTreeMap::new();
         let mut want = 0usize;
         for (i, r) in rx.iter() {
-            waiting.insert(i, r);
-            while let Some(r) = waiting.remove(&want) {
+            done.insert(i, r);
+            while let Some(r) = done.remove(&want) {
                 want += 1;
                 {
-                    let mut at = sunk.0.lock().unwrap_or_else(|e| e.into_inner());
-                    at.0 = want;
-                    ahead.store(want, Ordering::SeqCst);
-                    if at.1 > 0 {
-                        sunk.1.notify_all();
+                    let n = waiting.0.lock().unwrap_or_else(|e| e.into_inner());
+                    sunk.store(want, Ordering::SeqCst);
+                    if *n > 0 {
+                        waiting.1.notify_all();
                     }
                 }
                 if let Err(e) = sink(r) {
