@@ -99,6 +99,16 @@ struct TableInfo {
     moments: BTreeMap<String, Moments>,
 }
 
+/// The value under `key`, a default one inserted first if there is none:
+/// looked up by the borrowed key, so a row makes no key string (as
+/// `BTreeMap::entry` would).
+fn entry<'m, V: Default>(map: &'m mut BTreeMap<String, V>, key: &str) -> &'m mut V {
+    if !map.contains_key(key) {
+        map.insert(key.to_string(), V::default());
+    }
+    map.get_mut(key).expect("inserted above")
+}
+
 fn table_info(dir: &Path, with_moments: bool) -> Result<Option<TableInfo>, IoError> {
     let files = parquet_files(dir);
     if files.is_empty() {
@@ -143,13 +153,7 @@ fn table_info(dir: &Path, with_moments: bool) -> Result<Option<TableInfo>, IoErr
                 .map(|c| c.as_list::<i32>());
             for i in 0..batch.num_rows() {
                 let s = split.value(i);
-                // Looked up by the borrowed value: no key string per row.
-                match info.rows.get_mut(s) {
-                    Some(n) => *n += 1,
-                    None => {
-                        info.rows.insert(s.to_string(), 1);
-                    }
-                }
+                *entry(&mut info.rows, s) += 1;
                 if !splits.contains(s) {
                     splits.insert(s.to_string());
                 }
@@ -158,10 +162,7 @@ fn table_info(dir: &Path, with_moments: bool) -> Result<Option<TableInfo>, IoErr
                 let row = row.as_fixed_size_list();
                 let values = row.values().as_primitive::<Float32Type>();
                 for which in [s, "all"] {
-                    if !info.moments.contains_key(which) {
-                        info.moments.insert(which.to_string(), Moments::default());
-                    }
-                    let m = info.moments.get_mut(which).expect("inserted above");
+                    let m = entry(&mut info.moments, which);
                     m.n += row.len() as u64;
                     for (k, v) in values.values().iter().enumerate() {
                         let v = *v as f64;
