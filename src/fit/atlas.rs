@@ -24,7 +24,10 @@ use crate::alfred::object_id::{object_id, parse_object_id};
 use crate::alfred::traj::Episode;
 use crate::geometry::{view_camera, Action, Camera, GRID, IMAGE_SIZE};
 use crate::replay::replay;
-use crate::scene::atlas::{mm, put_key, to_local, to_world, Atlas, BoxFit, PlanAtlas, StaticFit};
+use crate::scene::atlas::{
+    blockers, mm, put_key, to_local, to_world, Atlas, Blocker, BoxFit, PlanAtlas, StaticFit,
+    Trigger,
+};
 use crate::scene::sizes::{median, SizeTable};
 use crate::scene::state::{is_slice_id, EpisodeScene, Placed};
 use crate::scene::{segment_hits_box, Kind, Scene};
@@ -98,6 +101,10 @@ pub enum Observation {
         cam: Camera,
         /// THOR's box at the pickup.
         bbox: [i32; 4],
+        /// The agent's centre and camera at the put.
+        agent: ([f64; 3], Camera),
+        /// The other objects near the receptacle at the put.
+        others: Vec<Blocker>,
     },
     /// A movable object where the episode starts it (every entry of
     /// `object_poses`): what rests on a surface tells the surface's height.
@@ -202,7 +209,7 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
     let mut walk = EpisodeScene::new(ep, initial, &poses, rules);
     let mut open: HashSet<String> = HashSet::new();
     // Objects lying where a put into a static receptacle left them.
-    let mut put_in: HashMap<String, (String, String)> = HashMap::new();
+    let mut put_in: HashMap<String, PutAt> = HashMap::new();
     // Whole objects sliced where the episode started them: id -> asset.
     let mut sliced: HashMap<String, String> = HashMap::new();
     let mut picked: HashSet<String> = HashSet::new();
@@ -237,7 +244,9 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
                             prior: (to_local(d, *yaw), *h),
                         });
                     }
-                } else if let (Some((r, key)), Action::PickupObject) = (put_in.get(t), action) {
+                } else if let (Some((r, key, agent, others)), Action::PickupObject) =
+                    (put_in.get(t), action)
+                {
                     if let Some((_, h)) = boxes.get(t) {
                         out.push(Observation::Put {
                             receptacle: r.clone(),
@@ -247,6 +256,8 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
                             yaw: *yaw,
                             cam,
                             bbox,
+                            agent: *agent,
+                            others: others.clone(),
                         });
                     }
                 }
@@ -258,7 +269,7 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
                 // a put like any other, the slice with its class's box (as
                 // the scene draws a slice put elsewhere), turned as its
                 // whole.
-                if let (Some((r, key)), Action::PickupObject, false) =
+                if let (Some((r, key, agent, others)), Action::PickupObject, false) =
                     (put_in.get(t), action, first)
                 {
                     let yaw = whole
@@ -273,6 +284,8 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
                         yaw,
                         cam,
                         bbox,
+                        agent: *agent,
+                        others: others.clone(),
                     });
                 }
                 if let (Some(w), Some(index), true) = (whole, index, first) {
@@ -320,8 +333,14 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
                     // Spawn points are kept for static receptacles only (a
                     // movable one lies elsewhere in each episode).
                     if !movable.contains_key(r) {
-                        let key = put_key(r, &poses[it.t], &crate::scene::class_of(&o));
-                        put_in.insert(o, (r.clone(), key));
+                        let pose = &poses[it.t];
+                        let key = put_key(r, pose, &crate::scene::class_of(&o));
+                        let agent = (
+                            [pose.x(), ep.init_y, pose.z()],
+                            view_camera(pose, ep.init_y, 0),
+                        );
+                        let others = blockers(walk.at(it.t).scene(), r, &o);
+                        put_in.insert(o, (r.clone(), key, agent, others));
                     }
                 }
             }
@@ -342,6 +361,143 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
     }
     out
 }
+
+/// Receptacle classes whose puts are replayed on a fitted trigger floor.
+pub const TRIGGER_CLASSES: [&str; 3] = ["Fridge", "Microwave", "SinkBasin"];
+
+/// Fewest puts a trigger floor is fitted from.
+const TRIGGER_MIN_PUTS: usize = 3;
+
+/// One train put a trigger floor is fitted to.
+struct TriggerPut {
+    agent: [f64; 3],
+    put_cam: Camera,
+    half: [f64; 3],
+    others: Vec<Blocker>,
+    cam: Camera,
+    bbox: [i32; 4],
+    /// The object's centre back-projected from the pickup at its size.
+    seen: Option<[f64; 3]>,
+}
+
+/// Weight of the distance to the back-projected centre in a trigger fit.
+const TRIGGER_SEEN_WEIGHT: f64 = 0.3;
+
+impl TriggerPut {
+    /// 0 when the replayed centre falls inside THOR's box at the pickup,
+    /// else growing with its distance from the box, up to 1.
+    fn cost(&self, t: &Trigger) -> f64 {
+        let Some((c, _)) = t.place(self.agent, &self.put_cam, self.half, &self.others) else {
+            return 1.0;
+        };
+        let Some((u, v)) = self.cam.project(c) else {
+            return 1.0;
+        };
+        let b = rect_of(self.bbox);
+        let d = (u - (b[0] + b[2]) / 2.0).hypot(v - (b[1] + b[3]) / 2.0);
+        let size = (b[2] - b[0]).max(b[3] - b[1]);
+        let seen = self.seen.map_or(0.0, |q| {
+            let d = (0..3).map(|k| (q[k] - c[k]).powi(2)).sum::<f64>().sqrt();
+            (d / 0.15).min(1.0)
+        });
+        (d / (0.5 * size + 5.0)).min(1.0) + TRIGGER_SEEN_WEIGHT * seen
+    }
+}
+
+/// The trigger floor that best replays `puts`, within the footprint of the
+/// receptacle's fitted box `within` (centre, half extents): a pattern
+/// search from that footprint and from the extent of where the objects were
+/// seen, at the median floor under them (back-projected at their sizes).
+fn fit_trigger(puts: &[TriggerPut], within: ([f64; 3], [f64; 3])) -> Option<Trigger> {
+    if puts.len() < TRIGGER_MIN_PUTS {
+        return None;
+    }
+    let pts: Vec<([f64; 3], [f64; 3])> = puts
+        .iter()
+        .filter_map(|p| Some((p.seen?, p.half)))
+        .collect();
+    if pts.len() < TRIGGER_MIN_PUTS {
+        return None;
+    }
+    let mut ys: Vec<f64> = pts.iter().map(|(c, h)| c[1] - h[1]).collect();
+    let floor = median(&mut ys);
+    let (wc, wh) = within;
+    let lo = |k: usize| {
+        pts.iter()
+            .map(|(c, h)| c[k] - h[k])
+            .fold(f64::INFINITY, f64::min)
+            .max(wc[k] - wh[k])
+    };
+    let hi = |k: usize| {
+        pts.iter()
+            .map(|(c, h)| c[k] + h[k])
+            .fold(f64::NEG_INFINITY, f64::max)
+            .min(wc[k] + wh[k])
+    };
+    let seen = [
+        (lo(0) + hi(0)) / 2.0,
+        floor,
+        (lo(2) + hi(2)) / 2.0,
+        ((hi(0) - lo(0)) / 2.0).max(0.05),
+        ((hi(2) - lo(2)) / 2.0).max(0.05),
+    ];
+    let whole = [wc[0], floor, wc[2], wh[0] * 0.9, wh[2] * 0.9];
+    // Kept inside the receptacle's footprint (5 cm of slack).
+    let clamp = |mut x: [f64; 5]| {
+        for (k, h) in [(0usize, 3usize), (2, 4)] {
+            let w = wh[k] + 0.05;
+            x[h] = x[h].clamp(0.02, w);
+            let m = (w - x[h]).max(0.0);
+            x[k] = x[k].clamp(wc[k] - m, wc[k] + m);
+        }
+        x
+    };
+    let trig = |x: &[f64; 5]| Trigger {
+        centre: [x[0], x[1], x[2]],
+        half: [x[3], x[4]],
+        puts: puts.len() as u32,
+    };
+    let loss = |x: &[f64; 5]| puts.iter().map(|p| p.cost(&trig(x))).sum::<f64>();
+    let mut found: Option<(f64, [f64; 5])> = None;
+    for start in [whole, seen] {
+        let mut x = clamp(start);
+        let mut best = loss(&x);
+        for step in [0.08, 0.04, 0.02, 0.01] {
+            loop {
+                let mut moved = false;
+                for k in 0..5 {
+                    for sign in [-1.0, 1.0] {
+                        let mut y = x;
+                        y[k] += sign * step;
+                        let y = clamp(y);
+                        let l = loss(&y);
+                        if l < best - 1e-9 {
+                            best = l;
+                            x = y;
+                            moved = true;
+                        }
+                    }
+                }
+                if !moved {
+                    break;
+                }
+            }
+        }
+        if found.is_none_or(|f| best < f.0 - 1e-9) {
+            found = Some((best, x));
+        }
+    }
+    let t = trig(&found?.1);
+    Some(Trigger {
+        centre: t.centre.map(mm),
+        half: t.half.map(mm),
+        puts: t.puts,
+    })
+}
+
+/// Where an object was put: the receptacle, the put's key, the agent's
+/// centre and camera, the other objects near the receptacle.
+type PutAt = (String, String, ([f64; 3], Camera), Vec<Blocker>);
 
 /// Corners of a box (centre, half extents, yaw) in camera coordinates.
 fn camera_corners(cam: &Camera, c: [f64; 3], h: [f64; 3], yaw: f64) -> [[f64; 3]; 8] {
@@ -1051,6 +1207,7 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
                 yaw,
                 cam,
                 bbox,
+                ..
             } => {
                 let half = asset
                     .as_ref()
@@ -1140,6 +1297,52 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
                 }
             }
             _ => {}
+        }
+    }
+    // Trigger floors, per receptacle of the classes THOR fills from one
+    // trigger box.
+    let mut by_receptacle: BTreeMap<&str, Vec<TriggerPut>> = BTreeMap::new();
+    for o in obs {
+        if let Observation::Put {
+            receptacle,
+            asset,
+            half,
+            cam,
+            bbox,
+            agent,
+            others,
+            ..
+        } = o
+        {
+            if !TRIGGER_CLASSES.contains(&crate::scene::class_of(receptacle).as_str()) {
+                continue;
+            }
+            let half = asset
+                .as_ref()
+                .and_then(|a| plan.assets.get(a))
+                .map_or(*half, |b| b.half);
+            by_receptacle
+                .entry(receptacle.as_str())
+                .or_default()
+                .push(TriggerPut {
+                    agent: agent.0,
+                    put_cam: agent.1,
+                    half,
+                    others: others.clone(),
+                    cam: *cam,
+                    bbox: *bbox,
+                    seen: back_project(cam, *bbox, half, 0.0),
+                });
+        }
+    }
+    for (r, puts) in by_receptacle {
+        let Some(((_, x, y, z), fit)) = parse_object_id(r).zip(plan.statics.get(r)) else {
+            continue;
+        };
+        let c = fit.closed.offset;
+        let within = ([x + c[0], y + c[1], z + c[2]], fit.closed.half);
+        if let Some(t) = fit_trigger(&puts, within) {
+            plan.triggers.insert(r.to_string(), t);
         }
     }
     for (r, list) in spawns {
@@ -1279,6 +1482,62 @@ mod tests {
                 rules.half("AppleSliced"),
             )]
         );
+    }
+
+    #[test]
+    fn the_trigger_fit_replays_the_puts_of_a_known_floor() {
+        use crate::geometry::Pose;
+        // A microwave's floor 1 m ahead of a row of agent cells facing +x,
+        // puts of three sizes from each, one with a cup already inside.
+        let truth = Trigger {
+            centre: [1.0, 0.9, 0.0],
+            half: [0.25, 0.2],
+            puts: 0,
+        };
+        let cup = ([0.82, 0.95, 0.0], [0.05, 0.05, 0.05]);
+        let mut puts = Vec::new();
+        for gz in -1..=1 {
+            for half in [[0.05, 0.05, 0.05], [0.1, 0.04, 0.1], [0.03, 0.03, 0.03]] {
+                for others in [vec![], vec![cup]] {
+                    let pose = Pose {
+                        gx: 0,
+                        gz,
+                        rotation: 90,
+                        horizon: 30,
+                    };
+                    let cam = view_camera(&pose, 0.9, 0);
+                    let agent = [pose.x(), 0.9, pose.z()];
+                    let (c, _) = truth.place(agent, &cam, half, &others).unwrap();
+                    let bbox = view_of(cam, c, half, c).bbox;
+                    puts.push(TriggerPut {
+                        agent,
+                        put_cam: cam,
+                        half,
+                        others,
+                        cam,
+                        bbox,
+                        seen: back_project(&cam, bbox, half, 0.0),
+                    });
+                }
+            }
+        }
+        // The receptacle's fitted box is larger than its floor.
+        let fit = fit_trigger(&puts, ([1.0, 0.95, 0.0], [0.35, 0.15, 0.3])).unwrap();
+        assert_eq!(fit.puts, puts.len() as u32);
+        for p in &puts {
+            let want = truth
+                .place(p.agent, &p.put_cam, p.half, &p.others)
+                .unwrap()
+                .0;
+            let got = fit.place(p.agent, &p.put_cam, p.half, &p.others).unwrap().0;
+            let d = (0..3)
+                .map(|k| (want[k] - got[k]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            assert!(d < 0.03, "{got:?} for {want:?} ({fit:?})");
+        }
+        // Too few puts: no floor.
+        assert!(fit_trigger(&puts[..2], ([1.0, 0.95, 0.0], [0.35, 0.15, 0.3])).is_none());
     }
 
     #[test]

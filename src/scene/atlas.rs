@@ -12,7 +12,10 @@
 //!   (PutObject is replayed on them: nearest to the agent first, skipping
 //!   those the episode's own state occupies);
 //! - `slices`: per asset, each slice's centre offset from the whole
-//!   object's centre, in the object's frame.
+//!   object's centre, in the object's frame;
+//! - `triggers`: per fridge, microwave and sink basin, the floor of its
+//!   trigger box, where THOR's own PutObject grid is replayed for a put
+//!   whose key train never saw.
 //!
 //! The atlas holds 3D geometry only: every view is drawn from boxes.
 
@@ -26,8 +29,9 @@ use serde::{Deserialize, Serialize};
 /// The committed atlas (zstd-compressed JSON).
 pub const DEFAULT_ATLAS: &[u8] = include_bytes!("atlas.json.zst");
 
-/// Format version of the atlas file.
-pub const ATLAS_VERSION: u32 = 1;
+/// Format version of the atlas file (2 added `triggers`; a version 1 file,
+/// which has none, is read as it is).
+pub const ATLAS_VERSION: u32 = 2;
 
 /// An axis-aligned box: centre offset from a reference point and half
 /// extents, metres.
@@ -76,6 +80,131 @@ pub struct PlanAtlas {
     /// whole object's centre in its own frame.
     #[serde(default)]
     pub slices: BTreeMap<String, BTreeMap<u32, [f64; 3]>>,
+    /// Per receptacle id: the floor of its trigger box, where THOR's
+    /// PutObject lays its grid of spawn points (see [`Trigger`]).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub triggers: BTreeMap<String, Trigger>,
+}
+
+/// A receptacle's trigger box floor, world-aligned: THOR's PutObject casts a
+/// 9 x 9 grid of spawn points over it and tries them nearest to the agent
+/// first, taking the first where the object's footprint (at a yaw of 0 or
+/// 90 degrees) lies wholly inside the floor and meets no other object.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Trigger {
+    /// The floor's centre (x, floor height, z), world metres.
+    pub centre: [f64; 3],
+    /// Its half extents along x and z.
+    pub half: [f64; 2],
+    /// Puts the fit saw.
+    pub puts: u32,
+}
+
+/// Divisions of a trigger floor's side: 9 x 9 spawn points.
+pub const TRIGGER_GRID: usize = 8;
+
+/// THOR's reach for a put: spawn points farther from the camera than this,
+/// horizontally, are not tried.
+pub const TRIGGER_REACH: f64 = 1.5;
+
+/// Share of another object's half extents that takes a spawn point: boxes
+/// are looser than THOR's colliders.
+pub const TRIGGER_BLOCK: f64 = 0.8;
+
+/// Another object as a trigger replay sees it: centre, world half extents.
+pub type Blocker = ([f64; 3], [f64; 3]);
+
+/// The world half extents of a box with half extents `h` turned by `yaw_deg`.
+pub fn world_half(h: [f64; 3], yaw_deg: f64) -> [f64; 3] {
+    let (s, c) = yaw_deg.to_radians().sin_cos();
+    let (s, c) = (s.abs(), c.abs());
+    [c * h[0] + s * h[2], h[1], s * h[0] + c * h[2]]
+}
+
+/// The objects of `scene` in the world within [`BLOCKER_RANGE`] of
+/// receptacle `r`'s id position (horizontally), but `o`: centres and world
+/// half extents.
+pub fn blockers(scene: &super::Scene, r: &str, o: &str) -> Vec<Blocker> {
+    let Some((_, x, _, z)) = crate::alfred::object_id::parse_object_id(r) else {
+        return Vec::new();
+    };
+    scene
+        .objects
+        .iter()
+        .filter(|k| {
+            k.kind == super::Kind::Object
+                && !k.hidden
+                && k.id != o
+                && k.id != r
+                && (k.asset.is_some() || super::state::is_slice_id(&k.id))
+                && (k.center[0] - x).hypot(k.center[2] - z) < BLOCKER_RANGE
+        })
+        .map(|k| (k.center, world_half(k.half, k.yaw_deg)))
+        .collect()
+}
+
+/// How far from a receptacle's id another object may block a put.
+pub const BLOCKER_RANGE: f64 = 1.5;
+
+impl Trigger {
+    /// THOR's PutObject on this floor: the centre of an object with world
+    /// half extents `half` put by an agent whose centre is `agent`, seen by
+    /// `cam`, among `others`; `None` where no spawn point takes it. The
+    /// object may turn a quarter (its x and z extents swap); the second
+    /// value says it did.
+    pub fn place(
+        &self,
+        agent: [f64; 3],
+        cam: &crate::geometry::Camera,
+        half: [f64; 3],
+        others: &[Blocker],
+    ) -> Option<([f64; 3], bool)> {
+        const IMAGE: f64 = crate::geometry::IMAGE_SIZE;
+        let n = TRIGGER_GRID;
+        let mut points: Vec<([f64; 3], f64, usize)> = Vec::with_capacity((n + 1) * (n + 1));
+        for i in 0..=n {
+            for j in 0..=n {
+                let p = [
+                    self.centre[0] + self.half[0] * (2.0 * i as f64 / n as f64 - 1.0),
+                    self.centre[1],
+                    self.centre[2] + self.half[1] * (2.0 * j as f64 / n as f64 - 1.0),
+                ];
+                let seen = cam
+                    .project(p)
+                    .is_some_and(|(u, v)| (0.0..=IMAGE).contains(&u) && (0.0..=IMAGE).contains(&v));
+                if !seen || (p[0] - cam.pos[0]).hypot(p[2] - cam.pos[2]) > TRIGGER_REACH {
+                    continue;
+                }
+                let d = (0..3).map(|k| (p[k] - agent[k]).powi(2)).sum::<f64>();
+                points.push((p, d, points.len()));
+            }
+        }
+        points.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.2.cmp(&b.2)));
+        for (p, _, _) in points {
+            for turned in [false, true] {
+                let (fx, fz) = if turned {
+                    (half[2], half[0])
+                } else {
+                    (half[0], half[2])
+                };
+                if (p[0] - self.centre[0]).abs() + fx > self.half[0] + 1e-9
+                    || (p[2] - self.centre[2]).abs() + fz > self.half[1] + 1e-9
+                {
+                    continue;
+                }
+                let c = [p[0], p[1] + half[1], p[2]];
+                let blocked = others.iter().any(|(oc, oh)| {
+                    (c[0] - oc[0]).abs() < fx + TRIGGER_BLOCK * oh[0]
+                        && (c[2] - oc[2]).abs() < fz + TRIGGER_BLOCK * oh[2]
+                        && (c[1] - oc[1]).abs() < half[1] + TRIGGER_BLOCK * oh[1]
+                });
+                if !blocked {
+                    return Some((c, turned));
+                }
+            }
+        }
+        None
+    }
 }
 
 /// The scene atlas of every seen floor plan.
@@ -215,7 +344,7 @@ impl Atlas {
             return Err(format!("decompresses to over {MAX_ATLAS_BYTES} bytes"));
         }
         let a: Atlas = serde_json::from_slice(&text).map_err(|e| e.to_string())?;
-        if a.version != ATLAS_VERSION {
+        if !(1..=ATLAS_VERSION).contains(&a.version) {
             return Err(format!(
                 "version {} (this build reads {ATLAS_VERSION})",
                 a.version
@@ -261,6 +390,17 @@ impl Atlas {
             }
             for (a, b) in &p.assets {
                 fit(format!("plans.{fp}.assets.{a}"), b)?;
+            }
+            for (r, t) in &p.triggers {
+                let what = format!("plans.{fp}.triggers.{r}");
+                if let Some(x) = t
+                    .centre
+                    .iter()
+                    .find(|x| !(x.is_finite() && x.abs() <= 1000.0))
+                {
+                    return Err(format!("{what}: centre {x:?} is not within ±1000 m"));
+                }
+                half(&what, &[t.half[0], 1.0, t.half[1]])?;
             }
             for (r, pts) in &p.spawns {
                 if let Some(x) = pts
@@ -336,6 +476,77 @@ pub fn mm(x: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geometry::{view_camera, Pose};
+
+    /// A 0.8 m square floor at y 0.9 centred 1 m east of an agent at the
+    /// origin facing it (its grid 0.1 m apart), and the agent's camera.
+    fn floor() -> (Trigger, [f64; 3], crate::geometry::Camera) {
+        let t = Trigger {
+            centre: [1.0, 0.9, 0.0],
+            half: [0.4, 0.4],
+            puts: 1,
+        };
+        let pose = Pose {
+            gx: 0,
+            gz: 0,
+            rotation: 90,
+            horizon: 30,
+        };
+        (t, [0.0, 0.9, 0.0], view_camera(&pose, 0.9, 0))
+    }
+
+    fn near(a: [f64; 3], b: [f64; 3]) {
+        assert!((0..3).all(|k| (a[k] - b[k]).abs() < 1e-9), "{a:?} vs {b:?}");
+    }
+
+    #[test]
+    fn a_trigger_put_takes_the_nearest_grid_point_where_the_object_fits() {
+        let (t, agent, cam) = floor();
+        // A bowl 0.2 m across: the grid's nearest column (x 0.6) would hang
+        // it over the edge, so the next one, straight ahead; its centre is
+        // its half height above the floor.
+        let (c, turned) = t.place(agent, &cam, [0.1, 0.04, 0.1], &[]).unwrap();
+        near(c, [0.7, 0.94, 0.0]);
+        assert!(!turned);
+        // A mug there takes the point and the ones beside it that the bowl
+        // would touch: the nearest free one is two points to the side (the
+        // first of the two equally near, in grid order).
+        let mug = ([0.7, 0.95, 0.0], [0.05, 0.05, 0.05]);
+        let (c, _) = t.place(agent, &cam, [0.1, 0.04, 0.1], &[mug]).unwrap();
+        near(c, [0.7, 0.94, -0.2]);
+        // A mug above the floor's height (on a shelf over it) takes nothing.
+        let high = ([0.7, 1.3, 0.0], [0.05, 0.05, 0.05]);
+        let (c, _) = t.place(agent, &cam, [0.1, 0.04, 0.1], &[high]).unwrap();
+        near(c, [0.7, 0.94, 0.0]);
+    }
+
+    #[test]
+    fn a_trigger_put_turns_an_object_a_quarter_to_fit_or_finds_no_place() {
+        let (mut t, agent, cam) = floor();
+        t.half = [0.2, 0.4];
+        // 0.7 m along x: only turned (0.1 m along x) does it fit, on the
+        // floor's middle row (z), at its nearest column that keeps it
+        // 0.05 m inside (the columns are 0.05 m apart).
+        let (c, turned) = t.place(agent, &cam, [0.35, 0.05, 0.05], &[]).unwrap();
+        assert!(turned);
+        near(c, [0.85, 0.95, 0.0]);
+        // Too large either way.
+        assert!(t.place(agent, &cam, [0.5, 0.05, 0.5], &[]).is_none());
+    }
+
+    #[test]
+    fn a_trigger_put_tries_only_what_the_camera_sees_within_reach() {
+        let (mut t, agent, cam) = floor();
+        // The floor behind the agent: not in view.
+        t.centre = [-1.0, 0.9, 0.0];
+        assert!(t.place(agent, &cam, [0.05, 0.05, 0.05], &[]).is_none());
+        // Ahead but beyond THOR's 1.5 m reach: only its near part.
+        t.centre = [1.6, 0.9, 0.0];
+        let (c, _) = t.place(agent, &cam, [0.05, 0.05, 0.05], &[]).unwrap();
+        near(c, [1.3, 0.95, 0.0]);
+        t.half = [0.05, 0.05];
+        assert!(t.place(agent, &cam, [0.01, 0.01, 0.01], &[]).is_none());
+    }
 
     #[test]
     fn the_committed_atlas_loads_and_passes_its_checks() {

@@ -512,8 +512,12 @@ impl SceneState {
     /// the spawn points the camera sees). A put key train saw: of its
     /// placed centres none takes (all of them when every one is taken),
     /// one of those train's puts left the object at most often, the nearest
-    /// to the agent among them. Else THOR's PutObject replayed on the
-    /// receptacle's spawn points: the nearest one to the agent where `o`
+    /// to the agent among them. Else, on a receptacle whose trigger floor
+    /// the atlas fitted, THOR's own PutObject ([`super::atlas::Trigger`]):
+    /// its grid, nearest to the agent first, the first point where `o`
+    /// fits and meets none of the objects around. Else THOR's PutObject
+    /// replayed on the receptacle's recovered spawn points: the nearest one
+    /// to the agent where `o`
     /// fits (train put an object as large there) and that is not taken (the
     /// nearest where it fits when every one is taken), nearness discounted
     /// by the point's support ([`SPAWN_SUPPORT_WEIGHT`]). `None` when the
@@ -591,6 +595,19 @@ impl SceneState {
                 .min_by(|a, b| d2(a).total_cmp(&d2(b)));
             if let Some(p) = best {
                 return Some(p);
+            }
+        }
+        // A put no train put had the key of, into a receptacle whose
+        // trigger floor the atlas knows: THOR's grid.
+        if let Some(t) = plan.triggers.get(&self.scene.objects[r].id) {
+            let cam = crate::geometry::view_camera(pose, agent[1], 0);
+            let others = super::atlas::blockers(
+                &self.scene,
+                &self.scene.objects[r].id,
+                &self.scene.objects[o].id,
+            );
+            if let Some((c, _)) = t.place(agent, &cam, oh, &others) {
+                return Some(c);
             }
         }
         let all = plan.spawns.get(&self.scene.objects[r].id)?;
@@ -1265,6 +1282,39 @@ pub(crate) mod tests {
         near(with_support(1.0), [0.6, 0.94, 0.0]);
         // Twenty: 0.05 ln 21 = 15 cm.
         near(with_support(20.0), [0.7, 0.94, 0.0]);
+    }
+
+    #[test]
+    fn a_put_without_a_key_into_a_fitted_trigger_floor_follows_thors_grid() {
+        // The counter's floor fitted (its spawn points are not used then):
+        // the bowl lands on the grid point nearest the agent where it fits.
+        let with_floor = |sc: &mut Scene| {
+            let mut plan = (**sc.atlas.as_ref().unwrap()).clone();
+            plan.triggers.insert(
+                COUNTER.into(),
+                crate::scene::atlas::Trigger {
+                    centre: [1.0, 0.9, 0.0],
+                    half: [0.4, 0.4],
+                    puts: 3,
+                },
+            );
+            sc.atlas = Some(std::sync::Arc::new(plan));
+        };
+        let mut sc = atlas_scene();
+        with_floor(&mut sc);
+        near(bowl_put_onto_the_counter(sc), [0.7, 0.94, 0.0]);
+        // A mug of the episode standing there takes that point (and its
+        // neighbours the bowl would touch).
+        let mut sc = atlas_scene();
+        with_floor(&mut sc);
+        let mut mug = mug_at([0.7, 0.95, 0.0]);
+        mug.asset = Some("Mug_1".into());
+        sc.objects.push(mug);
+        near(bowl_put_onto_the_counter(sc), [0.7, 0.94, -0.2]);
+        // A put key train saw still decides first.
+        let mut sc = with_bowl_key(vec![[1.2, 0.94, 0.3, 2.0]]);
+        with_floor(&mut sc);
+        near(bowl_put_onto_the_counter(sc), [1.2, 0.94, 0.3]);
     }
 
     #[test]
