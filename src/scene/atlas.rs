@@ -107,10 +107,6 @@ pub const TRIGGER_GRID: usize = 8;
 /// horizontally, are not tried.
 pub const TRIGGER_REACH: f64 = 1.5;
 
-/// Share of another object's half extents that takes a spawn point: boxes
-/// are looser than THOR's colliders.
-pub const TRIGGER_BLOCK: f64 = 0.8;
-
 /// Another object as a trigger replay sees it: centre, world half extents.
 pub type Blocker = ([f64; 3], [f64; 3]);
 
@@ -194,9 +190,9 @@ impl Trigger {
                 }
                 let c = [p[0], p[1] + half[1], p[2]];
                 let blocked = others.iter().any(|(oc, oh)| {
-                    (c[0] - oc[0]).abs() < fx + TRIGGER_BLOCK * oh[0]
-                        && (c[2] - oc[2]).abs() < fz + TRIGGER_BLOCK * oh[2]
-                        && (c[1] - oc[1]).abs() < half[1] + TRIGGER_BLOCK * oh[1]
+                    (c[0] - oc[0]).abs() < fx + oh[0]
+                        && (c[2] - oc[2]).abs() < fz + oh[2]
+                        && (c[1] - oc[1]).abs() < half[1] + oh[1]
                 });
                 if !blocked {
                     return Some((c, turned));
