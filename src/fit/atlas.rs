@@ -25,11 +25,10 @@ use crate::alfred::traj::Episode;
 use crate::geometry::{view_camera, Action, Camera, GRID, IMAGE_SIZE};
 use crate::replay::replay;
 use crate::scene::atlas::{
-    blockers, mm, put_key, to_local, to_world, Atlas, Blocker, BoxFit, PlanAtlas, StaticFit,
-    Trigger,
+    mm, put_key, to_local, to_world, Atlas, Blocker, BoxFit, PlanAtlas, StaticFit, Trigger,
 };
 use crate::scene::sizes::{median, SizeTable};
-use crate::scene::state::{is_slice_id, EpisodeScene, Placed};
+use crate::scene::state::{blockers, is_slice_id, EpisodeScene, Placed};
 use crate::scene::{segment_hits_box, Kind, Scene};
 
 /// Version of the atlas fitting method, recorded in the atlas.

@@ -117,31 +117,6 @@ pub fn world_half(h: [f64; 3], yaw_deg: f64) -> [f64; 3] {
     [c * h[0] + s * h[2], h[1], s * h[0] + c * h[2]]
 }
 
-/// The objects of `scene` in the world within [`BLOCKER_RANGE`] of
-/// receptacle `r`'s id position (horizontally), but `o`: centres and world
-/// half extents.
-pub fn blockers(scene: &super::Scene, r: &str, o: &str) -> Vec<Blocker> {
-    let Some((_, x, _, z)) = crate::alfred::object_id::parse_object_id(r) else {
-        return Vec::new();
-    };
-    scene
-        .objects
-        .iter()
-        .filter(|k| {
-            k.kind == super::Kind::Object
-                && !k.hidden
-                && k.id != o
-                && k.id != r
-                && (k.asset.is_some() || super::state::is_slice_id(&k.id))
-                && (k.center[0] - x).hypot(k.center[2] - z) < BLOCKER_RANGE
-        })
-        .map(|k| (k.center, world_half(k.half, k.yaw_deg)))
-        .collect()
-}
-
-/// How far from a receptacle's id another object may block a put.
-pub const BLOCKER_RANGE: f64 = 1.5;
-
 impl Trigger {
     /// THOR's PutObject on this floor: the centre of an object with world
     /// half extents `half` put by an agent whose centre is `agent`, seen by

@@ -280,6 +280,31 @@ pub fn slice_center(offset: [f64; 3], center: [f64; 3], yaw: f64) -> [f64; 3] {
     ]
 }
 
+/// The objects of `scene` in the world within [`BLOCKER_RANGE`] of
+/// receptacle `r`'s id position (horizontally), but `o`: centres and world
+/// half extents.
+pub fn blockers(scene: &Scene, r: &str, o: &str) -> Vec<super::atlas::Blocker> {
+    let Some((_, x, _, z)) = crate::alfred::object_id::parse_object_id(r) else {
+        return Vec::new();
+    };
+    scene
+        .objects
+        .iter()
+        .filter(|k| {
+            k.kind == Kind::Object
+                && !k.hidden
+                && k.id != o
+                && k.id != r
+                && (k.asset.is_some() || is_slice_id(&k.id))
+                && (k.center[0] - x).hypot(k.center[2] - z) < BLOCKER_RANGE
+        })
+        .map(|k| (k.center, super::atlas::world_half(k.half, k.yaw_deg)))
+        .collect()
+}
+
+/// How far from a receptacle's id another object may block a put.
+pub const BLOCKER_RANGE: f64 = 1.5;
+
 /// Whether a slice id: more than four fields, the last `<Type>Sliced_<n>`.
 pub fn is_slice_id(id: &str) -> bool {
     id.split('|').count() > 4 && id.rsplit('|').next().is_some_and(|l| l.contains("Sliced"))
@@ -601,7 +626,7 @@ impl SceneState {
         // trigger floor the atlas knows: THOR's grid.
         if let Some(t) = plan.triggers.get(&self.scene.objects[r].id) {
             let cam = crate::geometry::view_camera(pose, agent[1], 0);
-            let others = super::atlas::blockers(
+            let others = blockers(
                 &self.scene,
                 &self.scene.objects[r].id,
                 &self.scene.objects[o].id,
