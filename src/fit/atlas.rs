@@ -379,6 +379,10 @@ struct TriggerPut {
     seen: Option<[f64; 3]>,
 }
 
+/// How far (metres) a trigger floor may reach past its receptacle's fitted
+/// box, on each side (the box is fitted to views and is not THOR's).
+const TRIGGER_SLACK: f64 = 0.15;
+
 /// Weight of the distance to the back-projected centre in a trigger fit.
 const TRIGGER_SEEN_WEIGHT: f64 = 0.3;
 
@@ -404,7 +408,8 @@ impl TriggerPut {
 }
 
 /// The trigger floor that best replays `puts`, within the footprint of the
-/// receptacle's fitted box `within` (centre, half extents): a pattern
+/// receptacle's fitted box `within` (centre, half extents) widened by
+/// [`TRIGGER_SLACK`]: a pattern
 /// search from that footprint and from the extent of where the objects were
 /// seen, at the median floor under them (back-projected at their sizes).
 fn fit_trigger(puts: &[TriggerPut], within: ([f64; 3], [f64; 3])) -> Option<Trigger> {
@@ -441,10 +446,10 @@ fn fit_trigger(puts: &[TriggerPut], within: ([f64; 3], [f64; 3])) -> Option<Trig
         ((hi(2) - lo(2)) / 2.0).max(0.05),
     ];
     let whole = [wc[0], floor, wc[2], wh[0] * 0.9, wh[2] * 0.9];
-    // Kept inside the receptacle's footprint (5 cm of slack).
+    // Kept within the receptacle's footprint, give or take TRIGGER_SLACK.
     let clamp = |mut x: [f64; 5]| {
         for (k, h) in [(0usize, 3usize), (2, 4)] {
-            let w = wh[k] + 0.05;
+            let w = wh[k] + TRIGGER_SLACK;
             x[h] = x[h].clamp(0.02, w);
             let m = (w - x[h]).max(0.0);
             x[k] = x[k].clamp(wc[k] - m, wc[k] + m);
