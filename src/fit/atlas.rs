@@ -102,7 +102,8 @@ pub enum Observation {
         bbox: [i32; 4],
         /// The agent's centre and camera at the put.
         agent: ([f64; 3], Camera),
-        /// The other objects near the receptacle at the put.
+        /// The other objects near the receptacle at the put (only for a
+        /// receptacle of the [`TRIGGER_CLASSES`]: none else).
         others: Vec<Blocker>,
     },
     /// A movable object where the episode starts it (every entry of
@@ -338,7 +339,13 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
                             [pose.x(), ep.init_y, pose.z()],
                             view_camera(pose, ep.init_y, 0),
                         );
-                        let others = blockers(walk.at(it.t).scene(), r, &o);
+                        // What may block the put: wanted only where a
+                        // trigger floor is fitted.
+                        let others = if is_trigger_class(r) {
+                            blockers(walk.at(it.t).scene(), r, &o)
+                        } else {
+                            Vec::new()
+                        };
                         put_in.insert(o, (r.clone(), key, agent, others));
                     }
                 }
@@ -363,6 +370,11 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
 
 /// Receptacle classes whose puts are replayed on a fitted trigger floor.
 pub const TRIGGER_CLASSES: [&str; 3] = ["Fridge", "Microwave", "SinkBasin"];
+
+/// Whether receptacle `r` is of one of the [`TRIGGER_CLASSES`].
+fn is_trigger_class(r: &str) -> bool {
+    TRIGGER_CLASSES.contains(&crate::scene::class_of(r).as_str())
+}
 
 /// Fewest puts a trigger floor is fitted from.
 const TRIGGER_MIN_PUTS: usize = 3;
@@ -1201,6 +1213,9 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
     // Per receptacle: (centre, count, the largest footprint put there).
     let mut spawns: BTreeMap<String, Vec<([f64; 3], u32, f64)>> = BTreeMap::new();
     let mut slices: BTreeMap<(String, u32), Vec<[f64; 3]>> = BTreeMap::new();
+    // The puts each trigger floor is fitted to, per receptacle of the
+    // classes THOR fills from one trigger box.
+    let mut by_receptacle: BTreeMap<&str, Vec<TriggerPut>> = BTreeMap::new();
     for o in obs {
         match o {
             Observation::Put {
@@ -1211,12 +1226,27 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
                 yaw,
                 cam,
                 bbox,
-                ..
+                agent,
+                others,
             } => {
                 let half = asset
                     .as_ref()
                     .and_then(|a| plan.assets.get(a))
                     .map_or(*half, |b| b.half);
+                if is_trigger_class(receptacle) {
+                    by_receptacle
+                        .entry(receptacle.as_str())
+                        .or_default()
+                        .push(TriggerPut {
+                            agent: agent.0,
+                            put_cam: agent.1,
+                            half,
+                            others: others.clone(),
+                            cam: *cam,
+                            bbox: *bbox,
+                            seen: back_project(cam, *bbox, half, 0.0),
+                        });
+                }
                 // On a surface the object stands on its fitted top: the ray
                 // through the box's centre meets that height. Elsewhere (a
                 // shelf of unknown height) the depth is where the object's
@@ -1301,42 +1331,6 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
                 }
             }
             _ => {}
-        }
-    }
-    // Trigger floors, per receptacle of the classes THOR fills from one
-    // trigger box.
-    let mut by_receptacle: BTreeMap<&str, Vec<TriggerPut>> = BTreeMap::new();
-    for o in obs {
-        if let Observation::Put {
-            receptacle,
-            asset,
-            half,
-            cam,
-            bbox,
-            agent,
-            others,
-            ..
-        } = o
-        {
-            if !TRIGGER_CLASSES.contains(&crate::scene::class_of(receptacle).as_str()) {
-                continue;
-            }
-            let half = asset
-                .as_ref()
-                .and_then(|a| plan.assets.get(a))
-                .map_or(*half, |b| b.half);
-            by_receptacle
-                .entry(receptacle.as_str())
-                .or_default()
-                .push(TriggerPut {
-                    agent: agent.0,
-                    put_cam: agent.1,
-                    half,
-                    others: others.clone(),
-                    cam: *cam,
-                    bbox: *bbox,
-                    seen: back_project(cam, *bbox, half, 0.0),
-                });
         }
     }
     for (r, puts) in by_receptacle {

@@ -132,7 +132,7 @@ impl Trigger {
     ) -> Option<([f64; 3], bool)> {
         const IMAGE: f64 = crate::geometry::IMAGE_SIZE;
         let n = TRIGGER_GRID;
-        let mut points: Vec<([f64; 3], f64, usize)> = Vec::with_capacity((n + 1) * (n + 1));
+        let mut points: Vec<([f64; 3], f64)> = Vec::with_capacity((n + 1) * (n + 1));
         for i in 0..=n {
             for j in 0..=n {
                 let p = [
@@ -147,11 +147,12 @@ impl Trigger {
                     continue;
                 }
                 let d = (0..3).map(|k| (p[k] - agent[k]).powi(2)).sum::<f64>();
-                points.push((p, d, points.len()));
+                points.push((p, d));
             }
         }
-        points.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.2.cmp(&b.2)));
-        for (p, _, _) in points {
+        // A stable sort: equally near points stay in grid order.
+        points.sort_by(|a, b| a.1.total_cmp(&b.1));
+        for (p, _) in points {
             for turned in [false, true] {
                 let (fx, fz) = if turned {
                     (half[2], half[0])
