@@ -315,8 +315,8 @@ pub fn with_file_bytes<R>(
     let (mut file, size) = open_regular(path, cap)?;
     READ_BUF.with(|cell| {
         let mut buf = cell.borrow_mut();
-        let filled = read_capped(&mut file, size, cap, &mut buf)?;
-        let out = f(&buf[..filled]);
+        let bytes = read_capped(&mut file, size, cap, &mut buf)?;
+        let out = f(&buf[bytes]);
         if buf.len() > 64 << 20 {
             *buf = Vec::new();
         }
@@ -324,33 +324,49 @@ pub fn with_file_bytes<R>(
     })
 }
 
+/// Where in the read buffer a file's bytes start: the kernel copies a file
+/// into memory that is not 32-byte aligned at about a third of its speed
+/// (measured on the whole json_2.1.0 from the page cache: 0.65 s of system
+/// time at a malloc'd buffer's 16-byte offset, 0.21 s at 32 or 64).
+const READ_ALIGN: usize = 64;
+
 /// Reads `r` to its end into `buf` (whose length is kept as a zeroed,
-/// reusable capacity) and returns how many bytes it holds: straight into
-/// the buffer, sized from `size` (the stat's: one read and the one that
-/// finds the end, where `read_to_end` would start at 8 KB and double). A
-/// source that holds more than `size` (a file that grew after its stat) is
-/// still cut at `cap`: more is `TooLarge`.
+/// reusable capacity) and returns where in it the bytes are: straight into
+/// the buffer at its first [`READ_ALIGN`]-aligned byte, sized from `size`
+/// (the stat's: one read and the one that finds the end, where
+/// `read_to_end` would start at 8 KB and double). A source that holds more
+/// than `size` (a file that grew after its stat) is still cut at `cap`:
+/// more is `TooLarge`.
 fn read_capped(
     r: &mut impl std::io::Read,
     size: u64,
     cap: u64,
     buf: &mut Vec<u8>,
-) -> Result<usize, ReadError> {
+) -> Result<std::ops::Range<usize>, ReadError> {
     let limit = usize::try_from(cap.saturating_add(1)).unwrap_or(usize::MAX);
+    let want = usize::try_from(size)
+        .unwrap_or(usize::MAX)
+        .saturating_add(1)
+        .min(limit);
+    if buf.len() < want.saturating_add(READ_ALIGN) {
+        buf.resize(want.saturating_add(READ_ALIGN), 0);
+    }
+    let start = match buf.as_ptr().align_offset(READ_ALIGN) {
+        n if n < READ_ALIGN => n,
+        _ => 0,
+    };
     let mut filled = 0usize;
     loop {
-        if filled >= buf.len().min(limit) {
+        let room = (buf.len() - start).min(limit);
+        if filled >= room {
             if filled >= limit {
                 break;
             }
-            let want = usize::try_from(size)
-                .unwrap_or(usize::MAX)
-                .saturating_add(1);
-            let grown = want.max(filled + 8192).max(buf.len() * 2).min(limit);
-            buf.resize(grown, 0);
+            let grown = (filled + 8192).max(room * 2).min(limit);
+            buf.resize(start + grown, 0);
         }
-        let end = buf.len().min(limit);
-        match r.read(&mut buf[filled..end]) {
+        let end = start + (buf.len() - start).min(limit);
+        match r.read(&mut buf[start + filled..end]) {
             Ok(0) => break,
             Ok(n) => filled += n,
             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
@@ -363,7 +379,7 @@ fn read_capped(
             cap,
         });
     }
-    Ok(filled)
+    Ok(start..start + filled)
 }
 
 /// A train or valid episode must have a plan (contract §1); test episodes
@@ -600,28 +616,37 @@ mod tests {
     fn read_capped_reads_whole_through_a_reused_buffer_and_cuts_growth_at_the_cap() {
         let big: Vec<u8> = (0..100_000u32).map(|i| (i % 251) as u8).collect();
         let mut buf = Vec::new();
+        let aligned = |buf: &[u8], r: &std::ops::Range<usize>| {
+            assert_eq!(buf[r.start..].as_ptr() as usize % READ_ALIGN, 0, "{r:?}");
+        };
         // The stat's size, in short reads; then a smaller file through the
         // same (larger) buffer; then one larger than its stat said.
-        let n = read_capped(
+        let r = read_capped(
             &mut Trickle(&big, 7_000),
             big.len() as u64,
             1 << 20,
             &mut buf,
         )
         .unwrap();
-        assert_eq!(&buf[..n], &big[..]);
-        let n = read_capped(&mut Trickle(b"{}", 64), 2, 1 << 20, &mut buf).unwrap();
-        assert_eq!(&buf[..n], b"{}");
-        let n = read_capped(&mut Trickle(&big, 1 << 20), 10, 1 << 20, &mut buf).unwrap();
-        assert_eq!(&buf[..n], &big[..]);
+        assert_eq!(&buf[r.clone()], &big[..]);
+        aligned(&buf, &r);
+        let r = read_capped(&mut Trickle(b"{}", 64), 2, 1 << 20, &mut buf).unwrap();
+        assert_eq!(&buf[r.clone()], b"{}");
+        aligned(&buf, &r);
+        let r = read_capped(&mut Trickle(&big, 1 << 20), 10, 1 << 20, &mut buf).unwrap();
+        assert_eq!(&buf[r], &big[..]);
+        // The same growth from a fresh buffer sized by the stat alone.
+        let mut fresh = Vec::new();
+        let r = read_capped(&mut Trickle(&big, 3_000), 10, 1 << 20, &mut fresh).unwrap();
+        assert_eq!(&fresh[r], &big[..]);
         // A file that grew past the cap after its stat: cut at cap + 1.
         match read_capped(&mut Trickle(&big, 1 << 20), 10, 50_000, &mut buf) {
             Err(ReadError::TooLarge { size, cap }) => assert_eq!((size, cap), (50_001, 50_000)),
             other => panic!("{:?}", other.map(|_| ())),
         }
         // The cap exactly: read whole.
-        let n = read_capped(&mut Trickle(&big, 1 << 20), 10, 100_000, &mut buf).unwrap();
-        assert_eq!(n, 100_000);
+        let r = read_capped(&mut Trickle(&big, 1 << 20), 10, 100_000, &mut buf).unwrap();
+        assert_eq!(r.len(), 100_000);
     }
 
     #[test]
