@@ -440,6 +440,12 @@ impl<'a> Reader<'a> {
         Ok(self.string_raw()?.into_owned())
     }
 
+    /// Reads a string, borrowed from the text when it has no escapes.
+    pub fn str(&mut self, what: &str) -> Result<Cow<'a, str>> {
+        self.expect_kind(Kind::String, what)?;
+        self.string_raw()
+    }
+
     /// Where the reader is, for [`Reader::rewind`].
     pub fn mark(&self) -> Mark {
         Mark {

@@ -201,13 +201,18 @@ pub fn valid_task_id(id: &str) -> bool {
 pub const MAX_COORD: f64 = 100.0;
 
 fn check_coord(name: &str, v: f64) -> Result<(), Rejection> {
-    if !v.is_finite() || v.abs() > MAX_COORD {
+    if !coord_ok(v) {
         return Err(Rejection::new(
             Reason::BadCoordinate,
             format!("{name} = {v} is not a finite coordinate within 100 m"),
         ));
     }
     Ok(())
+}
+
+/// Whether `v` is a finite coordinate within [`MAX_COORD`] of the origin.
+fn coord_ok(v: f64) -> bool {
+    v.is_finite() && v.abs() <= MAX_COORD
 }
 
 /// Checks a rotation in degrees (exactly 0, 90, 180 or 270).
@@ -372,19 +377,19 @@ fn parse_with(bytes: &[u8], full: bool) -> Result<Parsed, Rejection> {
     }
     let mut low = Vec::with_capacity(low_actions.len());
     let mut interactions = Vec::new();
-    for (t, a) in low_actions.into_iter().enumerate() {
+    for (t, mut a) in low_actions.into_iter().enumerate() {
         if a.object_id.is_some() || a.bbox.is_some() {
             interactions.push(Interaction {
                 t,
-                object_id: a.object_id.clone(),
-                receptacle_id: a.receptacle_id.clone(),
+                object_id: a.object_id.take(),
+                receptacle_id: a.receptacle_id.take(),
                 bbox: a.bbox,
             });
         }
-        let action = Action::from_name(&a.action).ok_or_else(|| {
+        let action = a.action.map_err(|name| {
             Rejection::new(
                 Reason::UnknownAction,
-                format!("plan.low_actions[{t}]: unknown action {:?}", a.action),
+                format!("plan.low_actions[{t}]: unknown action {name:?}"),
             )
         })?;
         if a.high_idx < 0 || a.high_idx as usize >= subgoals.len() {
@@ -416,7 +421,10 @@ fn parse_with(bytes: &[u8], full: bool) -> Result<Parsed, Rejection> {
     if let Some(Ok(poses)) = &raw.object_poses {
         for (i, p) in poses.iter().enumerate() {
             for (axis, v) in ["x", "y", "z"].iter().zip(p.position) {
-                check_coord(&format!("scene.object_poses[{i}].position.{axis}"), v)?;
+                // The field's name is made only for the error.
+                if !coord_ok(v) {
+                    check_coord(&format!("scene.object_poses[{i}].position.{axis}"), v)?;
+                }
             }
             if p.rotation.iter().any(|r| !r.is_finite()) {
                 return Err(Rejection::new(

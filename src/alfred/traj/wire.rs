@@ -44,7 +44,8 @@ pub(super) struct RawHigh {
 
 pub(super) struct RawLow {
     pub(super) high_idx: i64,
-    pub(super) action: String,
+    /// The action, or the unknown name it had.
+    pub(super) action: Result<super::Action, String>,
     pub(super) object_id: Option<String>,
     pub(super) receptacle_id: Option<String>,
     pub(super) bbox: Option<[i32; 4]>,
@@ -259,7 +260,8 @@ fn read_low(r: &mut Reader, t: usize, full: bool) -> json::Result<RawLow> {
             b"discrete_action" => r.object("plan.low_actions[].discrete_action", |r, k| {
                 match k {
                     b"action" => {
-                        action = Some(r.string("plan.low_actions[].discrete_action.action")?)
+                        let name = r.str("plan.low_actions[].discrete_action.action")?;
+                        action = Some(super::Action::from_name(&name).ok_or_else(|| name.into_owned()))
                     }
                     b"args" if full && r.peek()? == Kind::Object => {
                         if let Some(b) = read_bbox_args(r)? {
