@@ -261,7 +261,8 @@ fn read_low(r: &mut Reader, t: usize, full: bool) -> json::Result<RawLow> {
                 match k {
                     b"action" => {
                         let name = r.str("plan.low_actions[].discrete_action.action")?;
-                        action = Some(super::Action::from_name(&name).ok_or_else(|| name.into_owned()))
+                        action =
+                            Some(super::Action::from_name(&name).ok_or_else(|| name.into_owned()))
                     }
                     b"args" if full && r.peek()? == Kind::Object => {
                         if let Some(b) = read_bbox_args(r)? {
