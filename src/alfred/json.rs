@@ -436,8 +436,7 @@ impl<'a> Reader<'a> {
 
     /// Reads a string.
     pub fn string(&mut self, what: &str) -> Result<String> {
-        self.expect_kind(Kind::String, what)?;
-        Ok(self.string_raw()?.into_owned())
+        self.str(what).map(Cow::into_owned)
     }
 
     /// Reads a string, borrowed from the text when it has no escapes.

@@ -200,19 +200,16 @@ pub fn valid_task_id(id: &str) -> bool {
 /// Largest accepted |x| or |z| in metres.
 pub const MAX_COORD: f64 = 100.0;
 
-fn check_coord(name: &str, v: f64) -> Result<(), Rejection> {
-    if !coord_ok(v) {
+/// Checks a coordinate; `name` (the field's path) is formatted only for the
+/// error, so a `format_args!` costs nothing on valid input.
+fn check_coord(name: impl std::fmt::Display, v: f64) -> Result<(), Rejection> {
+    if !v.is_finite() || v.abs() > MAX_COORD {
         return Err(Rejection::new(
             Reason::BadCoordinate,
             format!("{name} = {v} is not a finite coordinate within 100 m"),
         ));
     }
     Ok(())
-}
-
-/// Whether `v` is a finite coordinate within [`MAX_COORD`] of the origin.
-fn coord_ok(v: f64) -> bool {
-    v.is_finite() && v.abs() <= MAX_COORD
 }
 
 /// Checks a rotation in degrees (exactly 0, 90, 180 or 270).
@@ -421,10 +418,7 @@ fn parse_with(bytes: &[u8], full: bool) -> Result<Parsed, Rejection> {
     if let Some(Ok(poses)) = &raw.object_poses {
         for (i, p) in poses.iter().enumerate() {
             for (axis, v) in ["x", "y", "z"].iter().zip(p.position) {
-                // The field's name is made only for the error.
-                if !coord_ok(v) {
-                    check_coord(&format!("scene.object_poses[{i}].position.{axis}"), v)?;
-                }
+                check_coord(format_args!("scene.object_poses[{i}].position.{axis}"), v)?;
             }
             if p.rotation.iter().any(|r| !r.is_finite()) {
                 return Err(Rejection::new(
