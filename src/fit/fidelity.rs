@@ -335,18 +335,13 @@ pub fn fidelity_samples(
             let dets = detector.detect(scene, &frame);
             let found: Option<&Detection> = dets.iter().find(|d| &d.object_id == t);
             let proxy = found.map(|d| [d.x1 as i32, d.y1 as i32, d.x2 as i32, d.y2 as i32]);
+            let (centre_inside, iou) = proxy.map_or((false, 0.0), |p| judge_box(p, bbox));
             for kind in kinds {
                 out.push(FidelitySample {
                     kind,
                     class: class_of(t),
-                    iou: proxy.map_or(0.0, |p| iou(p, bbox)),
-                    centre_inside: proxy.is_some_and(|p| {
-                        let c = (
-                            (p[0] + p[2] + 1) as f64 / 2.0,
-                            (p[1] + p[3] + 1) as f64 / 2.0,
-                        );
-                        centre_in(c, bbox)
-                    }),
+                    iou,
+                    centre_inside,
                     detected: proxy.is_some(),
                     new_pose,
                     place: (ep.task_id.clone(), it.t, t.clone()),
@@ -374,6 +369,16 @@ pub fn fidelity_samples(
         }
     }
     out
+}
+
+/// A proxy box against THOR's (both inclusive pixel corners): whether its
+/// centre, `(x1 + x2 + 1) / 2`, lies inside THOR's box, and their IoU.
+pub fn judge_box(proxy: [i32; 4], thor: [i32; 4]) -> (bool, f64) {
+    let c = (
+        (proxy[0] + proxy[2] + 1) as f64 / 2.0,
+        (proxy[1] + proxy[3] + 1) as f64 / 2.0,
+    );
+    (centre_in(c, thor), iou(proxy, thor))
 }
 
 /// Whether a point (pixels, continuous) lies inside a box of inclusive

@@ -13,6 +13,8 @@ use crate::fit::fidelity::{
     held_detections, pose_keys, refine, rule_samples, size_samples, ClassSamples, FidelitySample,
     PoseKey, FIRST, STATE_KINDS,
 };
+use crate::fit::slices::{refine_slices, slice_views, SliceView};
+use crate::geometry::Action;
 use crate::io::write_atomic;
 use crate::pipeline::driver::{Episodes, Keep, Read};
 use crate::pipeline::report::RunReport;
@@ -110,6 +112,29 @@ fn over_scenes<'a, T: Send>(
         };
         match assemble(ep, receptacles, layout, table, atlas(ep)) {
             Ok(scene) => f(ep, scene),
+            Err(_) => Vec::new(),
+        }
+    })
+}
+
+/// The first slice pickups (see [`slice_views`]) of the episodes of `on`
+/// that `keep` takes and that cut something, under `atlas`.
+fn slice_views_under(
+    (on, all, ctx, report): (&Episodes, &[EpisodeRef], &StageCtx, &mut RunReport),
+    (plans, table): (&FloorPlans, &SizeTable),
+    atlas: &Atlas,
+    keep: impl Fn(&Episode) -> bool + Sync + Send,
+) -> Result<Vec<SliceView>, StageError> {
+    over_episodes(on, all, ctx, report, |ep| {
+        if !keep(ep) || !ep.low.iter().any(|l| l.action == Action::SliceObject) {
+            return Vec::new();
+        }
+        let fp = plans.get(&ep.floor_plan);
+        let Ok((layout, receptacles)) = fp.as_ref() else {
+            return Vec::new();
+        };
+        match assemble(ep, receptacles, layout, table, Some(atlas)) {
+            Ok(scene) => slice_views(ep, scene, table),
             Err(_) => Vec::new(),
         }
     })
@@ -257,7 +282,15 @@ pub fn run(
             cfg.fit_splits.join(","),
         )
     };
-    let atlas = fit_atlas(&by_plan, &cells, &|_| true, atlas_source(""));
+    let mut atlas = fit_atlas(&by_plan, &cells, &|_| true, atlas_source(""));
+    let views = slice_views_under(
+        (&fit_on, &refs, ctx, &mut report),
+        (&plans, &table),
+        &atlas,
+        |_| true,
+    )?;
+    refine_slices(&mut atlas, &views);
+    drop(views);
     if let Some(p) = &cfg.atlas_out {
         write_atomic(p, &atlas.to_zstd())?;
     }
@@ -289,16 +322,23 @@ pub fn run(
     // new-pose index of the other folds.
     let mut kfold: Vec<FidelitySample> = Vec::new();
     if folds >= 2 {
-        let fold_atlases: Vec<Atlas> = (0..folds)
-            .map(|f| {
-                fit_atlas(
-                    &by_plan,
-                    &cells,
-                    &|e| fold_of_episode[e] != f,
-                    atlas_source(&format!(", all but fold {f} of {folds}")),
-                )
-            })
-            .collect();
+        let mut fold_atlases: Vec<Atlas> = Vec::with_capacity(folds);
+        for f in 0..folds {
+            let mut a = fit_atlas(
+                &by_plan,
+                &cells,
+                &|e| fold_of_episode[e] != f,
+                atlas_source(&format!(", all but fold {f} of {folds}")),
+            );
+            let views = slice_views_under(
+                (&fit_on, &refs, ctx, &mut report),
+                (&plans, &table),
+                &a,
+                |ep| fold_of(&ep.task_id, folds) != f,
+            )?;
+            refine_slices(&mut a, &views);
+            fold_atlases.push(a);
+        }
         let fold_seen: Vec<HashSet<PoseKey>> = (0..folds)
             .map(|f| {
                 keys.iter()
