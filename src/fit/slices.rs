@@ -235,23 +235,9 @@ pub fn refine_slices(atlas: &mut Atlas, views: &[SliceView]) {
 mod tests {
     use super::*;
     use crate::scene::atlas::PlanAtlas;
-    use crate::scene::{Kind, SceneObject};
+    use crate::scene::state::tests::object;
 
     const WHOLE: &str = "Bread|+00.00|+00.90|+01.00";
-
-    fn object(id: &str, center: [f64; 3], half: [f64; 3]) -> SceneObject {
-        SceneObject {
-            id: id.into(),
-            class: crate::scene::class_of(id),
-            center,
-            half,
-            yaw_deg: 0.0,
-            kind: Kind::Object,
-            container: None,
-            hidden: false,
-            asset: None,
-        }
-    }
 
     /// A counter, and a loaf at (0, 0.9, 1) cut into four slices along z,
     /// `spacing` apart (objects 2 to 5).

@@ -972,7 +972,8 @@ pub(crate) mod tests {
     const APPLE: &str = "Apple|-01.00|+00.95|+00.00";
     const FRIDGE: &str = "Fridge|+00.00|+00.00|+02.00";
 
-    fn object(id: &str, center: [f64; 3], half: [f64; 3]) -> SceneObject {
+    /// An upright object box `id` (no asset, not in a receptacle).
+    pub(crate) fn object(id: &str, center: [f64; 3], half: [f64; 3]) -> SceneObject {
         SceneObject {
             id: id.into(),
             class: class_of(id),
