@@ -169,6 +169,20 @@ pub fn run(
     cfg: &CalibrateConfig,
     ctx: &StageCtx,
 ) -> Result<(SizeTable, Option<String>, RunReport), StageError> {
+    // The fits' own parallel loops (the atlas per floor plan, the slice
+    // refinement per asset) take `--jobs` threads too.
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(ctx.jobs.max(1))
+        .build()
+        .expect("a rayon pool")
+        .install(|| fit_all(cfg, ctx))
+}
+
+/// [`run`], on the calling thread's pool.
+fn fit_all(
+    cfg: &CalibrateConfig,
+    ctx: &StageCtx,
+) -> Result<(SizeTable, Option<String>, RunReport), StageError> {
     let fit_on = Episodes::new(
         "calibrate",
         &cfg.data,
