@@ -26,6 +26,18 @@ pub struct Detection {
     pub score: f32,
 }
 
+impl Detection {
+    /// The box's inclusive pixel corners `[x1, y1, x2, y2]`.
+    pub fn corners(&self) -> [i32; 4] {
+        [
+            self.x1 as i32,
+            self.y1 as i32,
+            self.x2 as i32,
+            self.y2 as i32,
+        ]
+    }
+}
+
 /// The detectors a stage config can name (plain data: the live detector is
 /// built by [`DetectorKind::build`] inside the stage's run).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

@@ -334,7 +334,7 @@ pub fn fidelity_samples(
             let frame = renderer.render(scene, &cam, false);
             let dets = detector.detect(scene, &frame);
             let found: Option<&Detection> = dets.iter().find(|d| &d.object_id == t);
-            let proxy = found.map(|d| [d.x1 as i32, d.y1 as i32, d.x2 as i32, d.y2 as i32]);
+            let proxy = found.map(Detection::corners);
             let (centre_inside, iou) = proxy.map_or((false, 0.0), |p| judge_box(p, bbox));
             for kind in kinds {
                 out.push(FidelitySample {

@@ -19,7 +19,7 @@ use crate::geometry::{view_camera, Camera};
 use crate::render::proxy::ProxyRenderer;
 use crate::render::Renderer;
 use crate::replay::replay;
-use crate::scene::atlas::{mm, Atlas};
+use crate::scene::atlas::{mm, to_local, Atlas};
 use crate::scene::sizes::SizeTable;
 use crate::scene::state::{is_slice_id, slice_center, EpisodeScene, Placed};
 use crate::scene::Scene;
@@ -149,22 +149,19 @@ fn score(views: &[&SliceView], layout: &BTreeMap<u32, [f64; 3]>, m: &Move) -> f6
     for v in views {
         let mut scene = v.scene.clone();
         let (c, yaw) = v.whole;
-        let (s, co) = yaw.to_radians().sin_cos();
         for &(k, i) in &v.slices {
             if layout.len() < 2 && !layout.contains_key(&i) {
                 continue;
             }
             let p = scene.objects[k].center;
-            let d = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
-            let local = [d[0] * co - d[2] * s, d[1], d[0] * s + d[2] * co];
+            let local = to_local([p[0] - c[0], p[1] - c[1], p[2] - c[2]], yaw);
             scene.objects[k].center = slice_center(m.apply(local), c, yaw);
         }
         let frame = ProxyRenderer.render(&scene, &v.cam, false);
         let dets = OracleDetector.detect(&scene, &frame);
         let id = &scene.objects[v.target].id;
         if let Some(d) = dets.iter().find(|d| &d.object_id == id) {
-            let p = [d.x1 as i32, d.y1 as i32, d.x2 as i32, d.y2 as i32];
-            let (inside, iou) = super::fidelity::judge_box(p, v.bbox);
+            let (inside, iou) = super::fidelity::judge_box(d.corners(), v.bbox);
             total += f64::from(u8::from(inside)) + 0.5 * iou;
         }
     }
@@ -286,12 +283,12 @@ mod tests {
     fn truth(cam: &Camera, spacing: f64, target: usize) -> [i32; 4] {
         let scene = cut_loaf(spacing);
         let frame = ProxyRenderer.render(&scene, cam, false);
-        let d = OracleDetector
+        OracleDetector
             .detect(&scene, &frame)
             .into_iter()
             .find(|d| d.object_id == scene.objects[target].id)
-            .expect("the slice is seen");
-        [d.x1 as i32, d.y1 as i32, d.x2 as i32, d.y2 as i32]
+            .expect("the slice is seen")
+            .corners()
     }
 
     /// Pickups of slices 1 and 4 from behind the cut, looking down along

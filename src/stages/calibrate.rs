@@ -106,15 +106,21 @@ fn over_scenes<'a, T: Send>(
     f: impl Fn(&Episode, Scene) -> Vec<T> + Sync + Send,
 ) -> Result<Vec<T>, StageError> {
     over_episodes(episodes, all, ctx, report, |ep| {
-        let fp = plans.get(&ep.floor_plan);
-        let Ok((layout, receptacles)) = fp.as_ref() else {
-            return Vec::new();
-        };
-        match assemble(ep, receptacles, layout, table, atlas(ep)) {
-            Ok(scene) => f(ep, scene),
-            Err(_) => Vec::new(),
-        }
+        scene_of(ep, plans, table, atlas(ep)).map_or_else(Vec::new, |scene| f(ep, scene))
     })
+}
+
+/// The initial scene of `ep` (none where its floor plan's layout or the
+/// scene cannot be read).
+fn scene_of(
+    ep: &Episode,
+    plans: &FloorPlans,
+    table: &SizeTable,
+    atlas: Option<&Atlas>,
+) -> Option<Scene> {
+    let fp = plans.get(&ep.floor_plan);
+    let (layout, receptacles) = fp.as_ref().as_ref().ok()?;
+    assemble(ep, receptacles, layout, table, atlas).ok()
 }
 
 /// The first slice pickups (see [`slice_views`]) of the episodes of `on`
@@ -129,14 +135,8 @@ fn slice_views_under(
         if !keep(ep) || !ep.low.iter().any(|l| l.action == Action::SliceObject) {
             return Vec::new();
         }
-        let fp = plans.get(&ep.floor_plan);
-        let Ok((layout, receptacles)) = fp.as_ref() else {
-            return Vec::new();
-        };
-        match assemble(ep, receptacles, layout, table, Some(atlas)) {
-            Ok(scene) => slice_views(ep, scene, table),
-            Err(_) => Vec::new(),
-        }
+        scene_of(ep, plans, table, Some(atlas))
+            .map_or_else(Vec::new, |scene| slice_views(ep, scene, table))
     })
 }
 
