@@ -735,8 +735,10 @@ impl SceneState {
         rules: &SizeTable,
     ) {
         // A slice put elsewhere no longer lies in its whole's frame (THOR
-        // places it upright, turned as it fits): its box is the class's.
-        if is_slice_id(&self.scene.objects[o].id) {
+        // places it upright, turned as it fits). Outside the atlas its box
+        // is the class's; in an atlas scene it keeps the box it was cut
+        // with (as thin as the whole's depth over the slice count).
+        if is_slice_id(&self.scene.objects[o].id) && self.scene.atlas.is_none() {
             self.scene.objects[o].half = rules.half(&self.scene.objects[o].class);
         }
         let ro = &self.scene.objects[r];
@@ -1502,10 +1504,10 @@ pub(crate) mod tests {
             s.object(&apple_slice(1)).unwrap().center,
             [-1.0, 0.95, 0.03],
         );
-        // Put elsewhere, a slice has the class's box again.
+        // Put elsewhere, a slice keeps the box it was cut with.
         step(&mut s, &ep, 1, &rules);
         step(&mut s, &ep, 2, &rules);
-        assert_eq!(s.object(&apple_slice(1)).unwrap().half, [0.04, 0.04, 0.04]);
+        assert_eq!(s.object(&apple_slice(1)).unwrap().half, [0.04, 0.04, 0.03]);
         assert_eq!(s.object(&apple_slice(2)).unwrap().half, [0.04, 0.04, 0.03]);
         // Without the atlas the class's box stands: a class-level whole's
         // square footprint says nothing of the cut.
