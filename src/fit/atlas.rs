@@ -264,8 +264,10 @@ pub fn observations(ep: &Episode, initial: Scene, rules: &SizeTable) -> Vec<Obse
                 let index = t.rsplit_once('_').and_then(|(_, n)| n.parse::<u32>().ok());
                 let first = action == Action::PickupObject && !picked.contains(t);
                 // A slice put into a static receptacle and picked up again:
-                // a put like any other, the slice with its class's box (as
-                // the scene draws a slice put elsewhere).
+                // a put like any other, back-projected with its class's box.
+                // (An atlas scene draws a put slice with the box it was cut
+                // with; back-projecting with that gave the same figures, so
+                // the fit, and the atlas, stayed as they were.)
                 if let (Some(at), Action::PickupObject, false) = (put_in.get(t), action, first) {
                     out.push(Observation::Put {
                         receptacle: at.receptacle.clone(),

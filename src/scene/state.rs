@@ -677,10 +677,9 @@ impl SceneState {
 
     fn contains_centre(&self, o: usize, k: usize) -> bool {
         let (b, p) = (&self.scene.objects[o], self.scene.objects[k].center);
-        let (s, c) = b.yaw_deg.to_radians().sin_cos();
-        let (dx, dz) = (p[0] - b.center[0], p[2] - b.center[2]);
-        let (lx, lz) = (dx * c - dz * s, dx * s + dz * c);
-        lx.abs() <= b.half[0] && lz.abs() <= b.half[2] && (p[1] - b.center[1]).abs() <= b.half[1]
+        let d = [p[0] - b.center[0], p[1] - b.center[1], p[2] - b.center[2]];
+        let l = super::atlas::to_local(d, b.yaw_deg);
+        (0..3).all(|k| l[k].abs() <= b.half[k])
     }
 
     fn pick_up(&mut self, o: usize) {
