@@ -51,6 +51,15 @@ pub struct SceneObject {
     pub asset: Option<String>,
 }
 
+impl SceneObject {
+    /// Whether the point's horizontal position lies over the box's
+    /// footprint, taken as axis-aligned (edges included).
+    pub fn footprint_holds(&self, p: [f64; 3]) -> bool {
+        (p[0] - self.center[0]).abs() <= self.half[0]
+            && (p[2] - self.center[2]).abs() <= self.half[2]
+    }
+}
+
 /// The objects of one episode's scene. Instance id = index + 1.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Scene {
@@ -231,8 +240,7 @@ fn seen_through_shelves(
                 r != k
                     && fitted.contains(&r)
                     && o.class == "Shelf"
-                    && (c[0] - o.center[0]).abs() <= o.half[0]
-                    && (c[2] - o.center[2]).abs() <= o.half[2]
+                    && o.footprint_holds(c)
                     && c[1] < holds[r].0
             })
             .min_by(|&a, &b| holds[a].0.total_cmp(&holds[b].0).then(a.cmp(&b)));
@@ -358,11 +366,7 @@ pub fn assemble(
     // box whose fitted size rises above what stands on it.
     let vol = |i: usize| objects[i].half[0] * objects[i].half[2] * (holds[i].1 - holds[i].0);
     let holds_centre = |r: usize, c: [f64; 3]| {
-        let o = &objects[r];
-        (c[0] - o.center[0]).abs() <= o.half[0]
-            && (c[2] - o.center[2]).abs() <= o.half[2]
-            && c[1] >= holds[r].0
-            && c[1] <= holds[r].1
+        objects[r].footprint_holds(c) && c[1] >= holds[r].0 && c[1] <= holds[r].1
     };
     let containers: Vec<Option<usize>> = (0..objects.len())
         .map(|k| {
@@ -395,8 +399,7 @@ pub fn assemble(
                 r != k
                     && (SURFACES.contains(&o.class.as_str())
                         || matches!(o.class.as_str(), "Sink" | "Bathtub"))
-                    && (c[0] - o.center[0]).abs() <= o.half[0]
-                    && (c[2] - o.center[2]).abs() <= o.half[2]
+                    && o.footprint_holds(c)
             })
             .min_by(|&a, &b| {
                 area(&objects[a])
