@@ -25,14 +25,15 @@ use crate::alfred::traj::Episode;
 use crate::geometry::{view_camera, Action, Camera, GRID, IMAGE_SIZE};
 use crate::replay::replay;
 use crate::scene::atlas::{
-    mm, put_key, to_local, to_world, Atlas, Blocker, BoxFit, PlanAtlas, StaticFit, Trigger,
+    is_elongated, mm, put_key, to_local, to_world, Atlas, Blocker, BoxFit, PlanAtlas, StaticFit,
+    Trigger,
 };
 use crate::scene::sizes::{median, SizeTable};
 use crate::scene::state::{blockers, is_slice_id, EpisodeScene, Placed};
 use crate::scene::{segment_hits_box, Kind, Scene};
 
 /// Version of the atlas fitting method, recorded in the atlas.
-pub const FIT_VERSION: u32 = 8;
+pub const FIT_VERSION: u32 = 9;
 
 /// One stored box of an entity from a known camera; the entity's frame
 /// there is `anchor` (its id position or pivot) turned by `yaw`.
@@ -874,6 +875,16 @@ const SIGHT_MARGIN: f64 = 0.15;
 /// Depth search: the centre on the ray through the box centre of `bbox`
 /// where a box of half extents `half` and `yaw` best covers `bbox`.
 fn back_project(cam: &Camera, bbox: [i32; 4], half: [f64; 3], yaw: f64) -> Option<[f64; 3]> {
+    back_project_iou(cam, bbox, half, yaw).map(|b| b.1)
+}
+
+/// [`back_project`] with the IoU of the box drawn there.
+fn back_project_iou(
+    cam: &Camera,
+    bbox: [i32; 4],
+    half: [f64; 3],
+    yaw: f64,
+) -> Option<(f64, [f64; 3])> {
     let b = rect_of(bbox);
     let (u, v) = ((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0);
     let mut best: Option<(f64, [f64; 3])> = None;
@@ -887,7 +898,7 @@ fn back_project(cam: &Camera, bbox: [i32; 4], half: [f64; 3], yaw: f64) -> Optio
             }
         }
     }
-    best.filter(|b| b.0 > 0.0).map(|b| b.1)
+    best.filter(|b| b.0 > 0.0)
 }
 
 /// Distinct views and their counts, in first-seen order.
@@ -1037,6 +1048,57 @@ fn resting_boxes(obs: &[&Observation], assets: &BTreeMap<String, BoxFit>) -> Vec
 /// table, desk or counter in the atlas fit, whose prior is centred on its
 /// id (chosen on train, 5-fold).
 const SURFACE_PRIOR_HALF: f64 = 1.0;
+
+/// How much better (IoU summed over the re-picks) a receptacle's fixed
+/// world yaw must draw train's re-picks of elongated objects than the put
+/// pose's heading does, to be kept.
+const PUT_YAW_MARGIN: f64 = 0.5;
+
+/// Per receptacle, the world yaw (0 or 90 degrees) at which train's
+/// re-picks of elongated assets put there are drawn best, back-projected
+/// from their boxes; kept where it beats the put pose's heading
+/// ([`crate::scene::atlas::put_yaw`]) by [`PUT_YAW_MARGIN`]. THOR turns
+/// what it puts to the rotation of the receptacle's trigger box, which
+/// the heading gives only when the agent faces the box along one of its
+/// axes.
+fn fit_put_yaws(obs: &[&Observation], assets: &BTreeMap<String, BoxFit>) -> BTreeMap<String, f64> {
+    // Per receptacle: summed IoU at the heading, at 0 and at 90 degrees.
+    let mut votes: BTreeMap<&str, [f64; 3]> = BTreeMap::new();
+    for o in obs {
+        let Observation::Put {
+            receptacle,
+            asset: Some(asset),
+            yaw,
+            cam,
+            bbox,
+            ..
+        } = o
+        else {
+            continue;
+        };
+        let Some(half) = assets.get(asset).map(|b| b.half) else {
+            continue;
+        };
+        if !is_elongated(half) {
+            continue;
+        }
+        let v = votes.entry(receptacle.as_str()).or_default();
+        for (k, y) in [*yaw, 0.0, 90.0].into_iter().enumerate() {
+            v[k] += back_project_iou(cam, *bbox, half, y).map_or(0.0, |b| b.0);
+        }
+    }
+    votes
+        .into_iter()
+        .filter_map(|(r, [heading, zero, ninety])| {
+            let (y, best) = if ninety > zero {
+                (90.0, ninety)
+            } else {
+                (0.0, zero)
+            };
+            (best >= heading + PUT_YAW_MARGIN).then(|| (r.to_string(), y))
+        })
+        .collect()
+}
 
 /// Least objects resting on a surface for their height to set its top.
 const MIN_RESTING: usize = 3;
@@ -1228,6 +1290,7 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
     // The puts each trigger floor is fitted to, per receptacle of the
     // classes THOR fills from one trigger box.
     let mut by_receptacle: BTreeMap<&str, Vec<TriggerPut>> = BTreeMap::new();
+    plan.put_yaws = fit_put_yaws(obs, &plan.assets);
     for o in obs {
         match o {
             Observation::Put {
@@ -1285,7 +1348,11 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
                             ]
                         })
                     });
-                let Some(p) = on_top.or_else(|| back_project(cam, *bbox, half, *yaw)) else {
+                let yaw = match plan.put_yaws.get(receptacle) {
+                    Some(&y) if asset.is_some() && is_elongated(half) => y,
+                    _ => *yaw,
+                };
+                let Some(p) = on_top.or_else(|| back_project(cam, *bbox, half, yaw)) else {
                     continue;
                 };
                 let placed = by_key.entry(key.clone()).or_default();
@@ -1627,6 +1694,65 @@ mod tests {
         let (without, with) = (fit(false), fit(true));
         assert!(with > 0.6, "sized start: IoU {with}, without {without}");
         assert!(with > without + 0.2, "without {without}, with {with}");
+    }
+
+    /// Re-picks of an asset with half extents `half` put into a basin,
+    /// seen from three poses facing +z (a put heading of 0), THOR's boxes
+    /// drawn with the object at world yaw `thor_yaw`.
+    fn repicks(half: [f64; 3], thor_yaw: f64) -> (Vec<Observation>, BTreeMap<String, BoxFit>) {
+        const BASIN: &str = "SinkBasin|+00.00|+00.80|+01.00";
+        let obs = [(-0.25, 0.0), (0.0, 0.0), (0.25, 0.25)]
+            .iter()
+            .map(|&(x, dz)| {
+                let cam = Camera::new(x, 0.9, dz, 0.0, 45.0);
+                let c = [0.05, 0.82, 1.0];
+                let r = project_box(&cam, c, half, thor_yaw).unwrap();
+                Observation::Put {
+                    receptacle: BASIN.to_string(),
+                    key: String::new(),
+                    asset: Some("Knife_1".to_string()),
+                    half,
+                    yaw: crate::scene::atlas::put_yaw(0.0),
+                    cam,
+                    bbox: [
+                        r[0].floor() as i32,
+                        r[1].floor() as i32,
+                        r[2].ceil() as i32 - 1,
+                        r[3].ceil() as i32 - 1,
+                    ],
+                    agent: ([x, 0.9, dz], cam),
+                    others: Vec::new(),
+                }
+            })
+            .collect();
+        let assets = BTreeMap::from([(
+            "Knife_1".to_string(),
+            BoxFit {
+                offset: [0.0; 3],
+                half,
+                views: 3,
+            },
+        )]);
+        (obs, assets)
+    }
+
+    #[test]
+    fn a_receptacle_that_turns_elongated_objects_gets_its_put_yaw() {
+        let knife = [0.15, 0.01, 0.02];
+        // THOR left the knife along the view, a quarter turn from the
+        // heading: the basin's yaw is fitted.
+        let (obs, assets) = repicks(knife, 90.0);
+        let refs: Vec<&Observation> = obs.iter().collect();
+        let yaws = fit_put_yaws(&refs, &assets);
+        assert_eq!(yaws.values().copied().collect::<Vec<_>>(), [90.0]);
+        // Drawn at the heading's yaw, the heading stays.
+        let (obs, assets) = repicks(knife, 0.0);
+        let refs: Vec<&Observation> = obs.iter().collect();
+        assert!(fit_put_yaws(&refs, &assets).is_empty());
+        // A round object's yaw says nothing.
+        let (obs, assets) = repicks([0.04, 0.04, 0.045], 90.0);
+        let refs: Vec<&Observation> = obs.iter().collect();
+        assert!(fit_put_yaws(&refs, &assets).is_empty());
     }
 
     #[test]

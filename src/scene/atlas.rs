@@ -29,9 +29,9 @@ use serde::{Deserialize, Serialize};
 /// The committed atlas (zstd-compressed JSON).
 pub const DEFAULT_ATLAS: &[u8] = include_bytes!("atlas.json.zst");
 
-/// Format version of the atlas file (2 added `triggers`; a version 1 file,
-/// which has none, is read as it is).
-pub const ATLAS_VERSION: u32 = 2;
+/// Format version of the atlas file (2 added `triggers`, 3 `put_yaws`; an
+/// older file, which has none, is read as it is).
+pub const ATLAS_VERSION: u32 = 3;
 
 /// An axis-aligned box: centre offset from a reference point and half
 /// extents, metres.
@@ -84,6 +84,31 @@ pub struct PlanAtlas {
     /// PutObject lays its grid of spawn points (see [`Trigger`]).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub triggers: BTreeMap<String, Trigger>,
+    /// Per receptacle id: the world yaw (degrees) THOR leaves an elongated
+    /// object put there at (see [`put_yaw_of`]), where train's re-picks of
+    /// such objects drew better at it than at the put pose's heading.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub put_yaws: BTreeMap<String, f64>,
+}
+
+/// A footprint this much longer than it is wide is elongated: its yaw
+/// decides its box in a view.
+pub const ELONGATED: f64 = 1.5;
+
+/// Whether half extents `h` make an elongated footprint.
+pub fn is_elongated(h: [f64; 3]) -> bool {
+    h[0].max(h[2]) > ELONGATED * h[0].min(h[2])
+}
+
+/// The yaw a put in an atlas scene gives an object with half extents `h`
+/// put into `receptacle` from a pose of heading `heading_deg`: the
+/// receptacle's fitted yaw for an elongated object where the atlas has
+/// one, else [`put_yaw`].
+pub fn put_yaw_of(plan: &PlanAtlas, receptacle: &str, h: [f64; 3], heading_deg: f64) -> f64 {
+    match plan.put_yaws.get(receptacle) {
+        Some(&y) if is_elongated(h) => y,
+        _ => put_yaw(heading_deg),
+    }
 }
 
 /// A receptacle's trigger box floor, world-aligned: THOR's PutObject casts a
@@ -363,6 +388,13 @@ impl Atlas {
             for (a, b) in &p.assets {
                 fit(format!("plans.{fp}.assets.{a}"), b)?;
             }
+            for (r, y) in &p.put_yaws {
+                if *y != 0.0 && *y != 90.0 {
+                    return Err(format!(
+                        "plans.{fp}.put_yaws.{r}: yaw {y:?} is neither 0 nor 90 degrees"
+                    ));
+                }
+            }
             for (r, t) in &p.triggers {
                 let what = format!("plans.{fp}.triggers.{r}");
                 if let Some(x) = t
@@ -545,6 +577,18 @@ mod tests {
     }
 
     #[test]
+    fn an_elongated_object_takes_its_receptacles_put_yaw() {
+        let mut plan = PlanAtlas::default();
+        plan.put_yaws.insert("Sink|1".to_string(), 90.0);
+        let knife = [0.15, 0.01, 0.02];
+        let apple = [0.05, 0.05, 0.06];
+        assert_eq!(put_yaw_of(&plan, "Sink|1", knife, 180.0), 90.0);
+        // Elsewhere, or round, the heading to the nearest quarter turn.
+        assert_eq!(put_yaw_of(&plan, "Sink|2", knife, 181.0), 180.0);
+        assert_eq!(put_yaw_of(&plan, "Sink|1", apple, 269.0), 270.0);
+    }
+
+    #[test]
     fn frames_round_trip() {
         for yaw in [0.0, 90.0, 180.0, 270.0, 33.0] {
             let v = [0.3, -0.2, 1.1];
@@ -581,6 +625,11 @@ mod tests {
             "{err}"
         );
         assert!(Atlas::from_zstd(b"not zstd").is_err());
+        let mut p = PlanAtlas::default();
+        p.put_yaws.insert("Sink|1".into(), 45.0);
+        a.plans.insert("FloorPlan1".into(), Arc::new(p));
+        let err = Atlas::from_zstd(&a.to_zstd()).unwrap_err();
+        assert!(err.contains("put_yaws.Sink|1: yaw 45.0"), "{err}");
         a.plans.clear();
         a.version = 99;
         assert!(Atlas::from_zstd(&a.to_zstd())

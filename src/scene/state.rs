@@ -771,8 +771,19 @@ impl SceneState {
         }
         // In a scene of the atlas (whose puts were fitted so), the object
         // takes the yaw THOR's PutObject gives it.
-        if self.scene.atlas.is_some() {
-            self.scene.objects[o].yaw_deg = super::atlas::put_yaw(pose.rotation as f64);
+        if let Some(plan) = &self.scene.atlas {
+            let x = &self.scene.objects[o];
+            let yaw = if is_slice_id(&x.id) {
+                super::atlas::put_yaw(pose.rotation as f64)
+            } else {
+                super::atlas::put_yaw_of(
+                    plan,
+                    &self.scene.objects[r].id,
+                    x.half,
+                    pose.rotation as f64,
+                )
+            };
+            self.scene.objects[o].yaw_deg = yaw;
         }
         self.scene.objects[o].container = Some(r);
         self.placed[o] = Placed::Put { class, ctx };
