@@ -25,8 +25,8 @@ use crate::alfred::traj::Episode;
 use crate::geometry::{view_camera, Action, Camera, GRID, IMAGE_SIZE};
 use crate::replay::replay;
 use crate::scene::atlas::{
-    is_elongated, mm, put_key, to_local, to_world, Atlas, Blocker, BoxFit, PlanAtlas, StaticFit,
-    Trigger,
+    is_elongated, mm, put_key, put_yaw_of, to_local, to_world, Atlas, Blocker, BoxFit, PlanAtlas,
+    StaticFit, Trigger,
 };
 use crate::scene::sizes::{median, SizeTable};
 use crate::scene::state::{blockers, is_slice_id, EpisodeScene, Placed};
@@ -1348,9 +1348,12 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
                             ]
                         })
                     });
-                let yaw = match plan.put_yaws.get(receptacle) {
-                    Some(&y) if asset.is_some() && is_elongated(half) => y,
-                    _ => *yaw,
+                // The scene's rule (a quarter-turn yaw is its own heading's
+                // yaw); a slice (no asset) keeps the heading's.
+                let yaw = if asset.is_some() {
+                    put_yaw_of(&plan, receptacle, half, *yaw)
+                } else {
+                    *yaw
                 };
                 let Some(p) = on_top.or_else(|| back_project(cam, *bbox, half, yaw)) else {
                     continue;
