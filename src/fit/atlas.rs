@@ -33,7 +33,7 @@ use crate::scene::state::{blockers, is_slice_id, EpisodeScene, Placed};
 use crate::scene::{segment_hits_box, Kind, Scene};
 
 /// Version of the atlas fitting method, recorded in the atlas.
-pub const FIT_VERSION: u32 = 9;
+pub const FIT_VERSION: u32 = 10;
 
 /// One stored box of an entity from a known camera; the entity's frame
 /// there is `anchor` (its id position or pivot) turned by `yaw`.

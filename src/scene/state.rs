@@ -302,6 +302,19 @@ pub fn blockers(scene: &Scene, r: &str, o: &str) -> Vec<super::atlas::Blocker> {
         .collect()
 }
 
+/// How many of train's puts a put key must have seen before the put takes
+/// one of the places they left objects at: two for a fridge, whose shelves
+/// hold another set of objects in every episode, so that one remembered
+/// outcome says less of where THOR puts the next object than its PutObject
+/// replayed on the fridge's trigger floor (atlas scenes; FIDELITY.md has
+/// the figures); one elsewhere.
+pub fn key_min_puts(receptacle_class: &str) -> f64 {
+    match receptacle_class {
+        "Fridge" => 2.0,
+        _ => 1.0,
+    }
+}
+
 /// How far from a receptacle's id another object may block a put.
 pub const BLOCKER_RANGE: f64 = 1.5;
 
@@ -534,7 +547,8 @@ impl SceneState {
     /// Where the atlas puts `o` into receptacle `r` by an agent at `pose`
     /// (centred at `agent`). A place is taken where another object of the
     /// scene lies on it or hides it from the agent's eye (THOR offers only
-    /// the spawn points the camera sees). A put key train saw: of its
+    /// the spawn points the camera sees). A put key train saw (as often as
+    /// [`key_min_puts`] asks): of its
     /// placed centres none takes (all of them when every one is taken),
     /// one of those train's puts left the object at most often, the nearest
     /// to the agent among them. Else, on a receptacle whose trigger floor
@@ -602,7 +616,12 @@ impl SceneState {
         let d2 = |p: &[f64; 3]| {
             (p[0] - agent[0]).powi(2) + (p[1] - agent[1]).powi(2) + (p[2] - agent[2]).powi(2)
         };
-        if let Some(placed) = plan.puts.get(&key) {
+        let min_puts = key_min_puts(&self.scene.objects[r].class);
+        if let Some(placed) = plan
+            .puts
+            .get(&key)
+            .filter(|p| p.iter().map(|q| q[3]).sum::<f64>() >= min_puts)
+        {
             let free: Vec<&[f64; 4]> = placed
                 .iter()
                 .filter(|p| !taken(&[p[0], p[1], p[2]]))
@@ -1295,6 +1314,38 @@ pub(crate) mod tests {
         let mut sc = sc;
         sc.objects.push(mug_at([1.1, 0.95, -0.1]));
         near(bowl_put_onto_the_counter(sc), [0.9, 0.94, 0.3]);
+    }
+
+    #[test]
+    fn a_fridge_key_train_saw_once_gives_way_to_the_replay() {
+        // The bowl put into the fridge: train saw its key once, at one
+        // place, and put objects as large at a spawn point elsewhere.
+        let bowl_into_the_fridge = |count: f64| {
+            let mut sc = atlas_scene();
+            let plan = std::sync::Arc::make_mut(sc.atlas.as_mut().unwrap());
+            plan.spawns
+                .insert(FRIDGE.into(), vec![[0.2, 1.0, 2.0, 0.2]]);
+            plan.puts.insert(
+                crate::scene::atlas::put_key(FRIDGE, &POSE, "Bowl"),
+                vec![[-0.2, 1.2, 2.1, count]],
+            );
+            let ep = episode(&[
+                (Action::PickupObject, Some(BOWL), None),
+                (Action::PutObject, Some(BOWL), Some(FRIDGE)),
+            ]);
+            let rules = table();
+            let mut s = SceneState::new(sc, &ep);
+            step(&mut s, &ep, 0, &rules);
+            step(&mut s, &ep, 1, &rules);
+            s.object(BOWL).unwrap().center
+        };
+        // Seen once: THOR's PutObject replayed (here on the spawn points).
+        near(bowl_into_the_fridge(1.0), [0.2, 1.0, 2.0]);
+        // Seen twice: the key's place.
+        near(bowl_into_the_fridge(2.0), [-0.2, 1.2, 2.1]);
+        // Elsewhere a key seen once decides.
+        let sc = with_bowl_key(vec![[1.2, 0.94, 0.3, 1.0]]);
+        near(bowl_put_onto_the_counter(sc), [1.2, 0.94, 0.3]);
     }
 
     #[test]
