@@ -1244,9 +1244,14 @@ pub(crate) mod tests {
 
     /// The bowl of `sc` once picked up and put onto the counter at [`POSE`].
     fn bowl_after_its_put_onto_the_counter(sc: Scene) -> SceneObject {
+        bowl_after_its_put_into(sc, COUNTER)
+    }
+
+    /// The bowl of `sc` once picked up and put into `receptacle` at [`POSE`].
+    fn bowl_after_its_put_into(sc: Scene, receptacle: &str) -> SceneObject {
         let ep = episode(&[
             (Action::PickupObject, Some(BOWL), None),
-            (Action::PutObject, Some(BOWL), Some(COUNTER)),
+            (Action::PutObject, Some(BOWL), Some(receptacle)),
         ]);
         let rules = table();
         let mut s = SceneState::new(sc, &ep);
@@ -1329,15 +1334,7 @@ pub(crate) mod tests {
                 crate::scene::atlas::put_key(FRIDGE, &POSE, "Bowl"),
                 vec![[-0.2, 1.2, 2.1, count]],
             );
-            let ep = episode(&[
-                (Action::PickupObject, Some(BOWL), None),
-                (Action::PutObject, Some(BOWL), Some(FRIDGE)),
-            ]);
-            let rules = table();
-            let mut s = SceneState::new(sc, &ep);
-            step(&mut s, &ep, 0, &rules);
-            step(&mut s, &ep, 1, &rules);
-            s.object(BOWL).unwrap().center
+            bowl_after_its_put_into(sc, FRIDGE).center
         };
         // Seen once: THOR's PutObject replayed (here on the spawn points).
         near(bowl_into_the_fridge(1.0), [0.2, 1.0, 2.0]);
