@@ -18,8 +18,6 @@
 
 use std::collections::{BTreeMap, HashMap, HashSet};
 
-use rayon::prelude::*;
-
 use crate::alfred::object_id::{object_id, parse_object_id};
 use crate::alfred::traj::Episode;
 use crate::geometry::{view_camera, Action, Camera, GRID, IMAGE_SIZE};
@@ -943,30 +941,19 @@ const SPAWN_MERGE: f64 = 0.08;
 
 /// A box prior: centre offset and half extents.
 pub type Prior = ([f64; 3], [f64; 3]);
-/// Each floor plan's reachable cells (metres) and floor height.
-pub type PlanCells = BTreeMap<String, (Vec<(f64, f64)>, f64)>;
+/// A floor plan's reachable cells (metres) and floor height.
+pub type PlanCells = (Vec<(f64, f64)>, f64);
 
-/// The observations of one floor plan, with the episode each came from.
-pub type PlanObservations = Vec<(usize, Observation)>;
+/// Fits one floor plan's atlas from its observations (`cells`: its
+/// reachable cells and floor height): those of every fit episode for the
+/// committed atlas, of the other folds' for a k-fold figure.
+pub fn fit_plan_atlas(obs: &[&Observation], cells: Option<&PlanCells>) -> PlanAtlas {
+    fit_plan(obs, cells)
+}
 
-/// Fits the atlas from every floor plan's observations (`cells`: each
-/// floor plan's reachable cells and floor height). `keep(e)` says which
-/// episodes' observations count (all for the committed atlas, the other
-/// folds for a k-fold figure).
-pub fn fit_atlas(
-    by_plan: &BTreeMap<String, PlanObservations>,
-    cells: &PlanCells,
-    keep: &(dyn Fn(usize) -> bool + Sync),
-    source: String,
-) -> Atlas {
-    let plans: Vec<(String, PlanAtlas)> = by_plan
-        .par_iter()
-        .map(|(fp, obs)| {
-            let obs: Vec<&Observation> =
-                obs.iter().filter(|(e, _)| keep(*e)).map(|o| &o.1).collect();
-            (fp.clone(), fit_plan(&obs, cells.get(fp)))
-        })
-        .collect();
+/// The atlas of the floor plans' fits (a plan with nothing fitted is left
+/// out).
+pub fn atlas_of(plans: impl IntoIterator<Item = (String, PlanAtlas)>, source: String) -> Atlas {
     Atlas {
         version: crate::scene::atlas::ATLAS_VERSION,
         source,
@@ -1146,7 +1133,7 @@ fn support_top(
     Some(median(&mut band))
 }
 
-fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> PlanAtlas {
+fn fit_plan(obs: &[&Observation], cells: Option<&PlanCells>) -> PlanAtlas {
     let mut statics: BTreeMap<(String, bool), (Vec<View>, Prior)> = BTreeMap::new();
     let mut assets: BTreeMap<String, (Vec<View>, Prior)> = BTreeMap::new();
     for o in obs {
@@ -1464,7 +1451,7 @@ fn fit_plan(obs: &[&Observation], cells: Option<&(Vec<(f64, f64)>, f64)>) -> Pla
 
 /// Reachable cells (metres) and floor height of a floor plan from one of
 /// its episodes.
-pub fn plan_cells(layout: &crate::alfred::layout::Layout, floor_y: f64) -> (Vec<(f64, f64)>, f64) {
+pub fn plan_cells(layout: &crate::alfred::layout::Layout, floor_y: f64) -> PlanCells {
     let mut cells: Vec<(i32, i32)> = layout.cells.iter().copied().collect();
     cells.sort_unstable();
     (

@@ -7,7 +7,9 @@ use std::path::PathBuf;
 use crate::alfred::source::{read_episode_full, EpisodeRef};
 use crate::alfred::traj::{Episode, Parsed, Reason, Rejection};
 use crate::detect::oracle::OracleDetector;
-use crate::fit::atlas::{fit_atlas, observations, plan_cells, Observation, PlanObservations};
+use crate::fit::atlas::{
+    atlas_of, fit_plan_atlas, observations, plan_cells, Observation, PlanCells,
+};
 use crate::fit::fidelity::{
     fidelity_markdown, fidelity_samples, figures, fit, fit_put_rules, fit_slice_rules,
     held_detections, pose_keys, refine, rule_samples, size_samples, ClassSamples, FidelitySample,
@@ -22,8 +24,10 @@ use crate::pipeline::stage::StageCtx;
 use crate::pipeline::StageError;
 use crate::render::proxy::ProxyRenderer;
 use crate::scene::atlas::Atlas;
+use crate::scene::atlas::PlanAtlas;
 use crate::scene::sizes::SizeTable;
 use crate::scene::{assemble, FloorPlans, Scene};
+use rayon::prelude::*;
 
 /// A validated `calibrate` configuration.
 #[derive(Debug, Clone)]
@@ -63,6 +67,17 @@ fn over_episodes<T: Send>(
     report: &mut RunReport,
     f: impl Fn(&Episode) -> Vec<T> + Sync + Send,
 ) -> Result<Vec<T>, StageError> {
+    over_refs(episodes, all, ctx, report, |_, ep| f(ep))
+}
+
+/// [`over_episodes`], `f` told which file each episode is.
+fn over_refs<T: Send>(
+    episodes: &Episodes,
+    all: &[EpisodeRef],
+    ctx: &StageCtx,
+    report: &mut RunReport,
+    f: impl Fn(&EpisodeRef, &Episode) -> Vec<T> + Sync + Send,
+) -> Result<Vec<T>, StageError> {
     let mut out: Vec<T> = Vec::new();
     let first_pass = report.read == 0;
     let mut pass = RunReport::default();
@@ -79,7 +94,7 @@ fn over_episodes<T: Send>(
             Ok(Parsed::NoPlan { task_id, .. }) => {
                 Read::rejected(task_id, Rejection::expected(Reason::NoPlan), Vec::new())
             }
-            Ok(Parsed::Episode(ep)) => Read::done(ep.task_id.clone(), f(&ep)),
+            Ok(Parsed::Episode(ep)) => Read::done(ep.task_id.clone(), f(r, &ep)),
         },
         |c, _| {
             out.extend(c.work.into_iter().flatten());
@@ -150,14 +165,19 @@ fn fold_of(task_id: &str, folds: usize) -> usize {
     (h % folds.max(1) as u64) as usize
 }
 
-/// What one fit episode gives the atlas and the new-pose index.
+/// What one fit episode gives the atlas and the new-pose index, besides
+/// its observations (read again with its floor plan's other episodes).
 struct AtlasEpisode {
+    episode: EpisodeRef,
     floor_plan: String,
     fold: usize,
-    observations: Vec<Observation>,
-    cells: (Vec<(f64, f64)>, f64),
+    floor_y: f64,
     keys: Vec<PoseKey>,
 }
+
+/// Floor plans fitted at once, per worker thread: each one's observations
+/// are held until its fits are done.
+const PLANS_AT_ONCE: usize = 4;
 
 /// Passes of fitting the state rules: a put onto a moved receptacle
 /// depends on where the first rule left it.
@@ -258,36 +278,109 @@ fn fit_all(
     if cfg.atlas_out.is_none() && cfg.report_split.is_none() {
         return Ok((table, None, report));
     }
-    // The scene atlas: every fit episode's observations, grouped by floor
-    // plan in path order.
+    // The scene atlas, fitted floor plan by floor plan: a first pass says
+    // which episodes have a scene, their floor plans and new-pose keys;
+    // each floor plan's observations are then read and fitted (the
+    // committed atlas and, for the report, each fold's) and let go, so the
+    // stage holds a few floor plans' observations at a time, not the
+    // split's.
     let folds = cfg.folds;
-    let per_episode = over_episodes(&fit_on, &refs, ctx, &mut report, |ep| {
-        let fp = plans.get(&ep.floor_plan);
-        let Ok((layout, receptacles)) = fp.as_ref() else {
-            return Vec::new();
-        };
-        let Ok(scene) = assemble(ep, receptacles, layout, &table, None) else {
-            return Vec::new();
-        };
-        vec![AtlasEpisode {
-            floor_plan: ep.floor_plan.clone(),
-            fold: fold_of(&ep.task_id, folds),
-            observations: observations(ep, scene, &table),
-            cells: plan_cells(layout, ep.init_y - crate::geometry::AGENT_CENTRE_HEIGHT),
-            keys: pose_keys(ep),
-        }]
+    let fold_fits = if cfg.report_split.is_some() && folds >= 2 {
+        folds
+    } else {
+        0
+    };
+    let per_episode = over_refs(&fit_on, &refs, ctx, &mut report, |r, ep| {
+        scene_of(ep, &plans, &table, None)
+            .map(|_| AtlasEpisode {
+                episode: r.clone(),
+                floor_plan: ep.floor_plan.clone(),
+                fold: fold_of(&ep.task_id, folds),
+                floor_y: ep.init_y - crate::geometry::AGENT_CENTRE_HEIGHT,
+                keys: pose_keys(ep),
+            })
+            .into_iter()
+            .collect()
     })?;
-    let mut by_plan: BTreeMap<String, PlanObservations> = BTreeMap::new();
-    let mut cells: crate::fit::atlas::PlanCells = BTreeMap::new();
+    // Per floor plan, its episodes (in path order) and their numbers.
+    let mut by_plan: BTreeMap<String, Vec<(usize, EpisodeRef)>> = BTreeMap::new();
+    let mut floor_y: BTreeMap<String, f64> = BTreeMap::new();
     let mut fold_of_episode: Vec<usize> = Vec::new();
     let mut keys: Vec<Vec<PoseKey>> = Vec::new();
     for (e, a) in per_episode.into_iter().enumerate() {
-        cells.entry(a.floor_plan.clone()).or_insert(a.cells);
-        let list = by_plan.entry(a.floor_plan).or_default();
-        list.extend(a.observations.into_iter().map(|o| (e, o)));
+        floor_y.entry(a.floor_plan.clone()).or_insert(a.floor_y);
+        by_plan
+            .entry(a.floor_plan)
+            .or_default()
+            .push((e, a.episode));
         fold_of_episode.push(a.fold);
         keys.push(a.keys);
     }
+    let quiet = StageCtx {
+        progress: false,
+        ..ctx.clone()
+    };
+    let pb = crate::pipeline::progress::bar(by_plan.len() as u64, "atlas", ctx.progress);
+    let mut fitted: Vec<Vec<(String, PlanAtlas)>> = vec![Vec::new(); 1 + fold_fits];
+    let plan_list: Vec<(&String, &Vec<(usize, EpisodeRef)>)> = by_plan.iter().collect();
+    // A few floor plans at a time, so that the fits keep every thread busy.
+    for group in plan_list.chunks(PLANS_AT_ONCE * ctx.jobs.max(1)) {
+        let mut members: Vec<&(usize, EpisodeRef)> = group.iter().flat_map(|(_, m)| *m).collect();
+        members.sort_by_key(|(e, _)| *e);
+        let number: std::collections::HashMap<&std::path::Path, usize> = members
+            .iter()
+            .map(|(e, r)| (r.path.as_path(), *e))
+            .collect();
+        let plan_of: std::collections::HashMap<&str, usize> = group
+            .iter()
+            .enumerate()
+            .map(|(g, (fp, _))| (fp.as_str(), g))
+            .collect();
+        let group_refs: Vec<EpisodeRef> = members.iter().map(|(_, r)| r.clone()).collect();
+        // The group's observations in path order: (floor plan in the
+        // group, episode number, observation).
+        let observed = over_refs(&fit_on, &group_refs, &quiet, &mut report, |r, ep| {
+            let (Some(&g), Some(scene)) = (
+                plan_of.get(ep.floor_plan.as_str()),
+                scene_of(ep, &plans, &table, None),
+            ) else {
+                return Vec::new();
+            };
+            let e = number[r.path.as_path()];
+            observations(ep, scene, &table)
+                .into_iter()
+                .map(|o| (g, e, o))
+                .collect()
+        })?;
+        let cells: Vec<Option<PlanCells>> = group
+            .iter()
+            .map(|(fp, _)| {
+                let layout = plans.get(fp);
+                let cells = layout.as_ref().as_ref().ok();
+                cells.map(|(layout, _)| plan_cells(layout, floor_y[*fp]))
+            })
+            .collect();
+        let jobs: Vec<(usize, usize)> = (0..group.len())
+            .flat_map(|g| (0..=fold_fits).map(move |k| (g, k)))
+            .collect();
+        let fits: Vec<PlanAtlas> = jobs
+            .par_iter()
+            .map(|&(g, k)| {
+                let obs: Vec<&Observation> = observed
+                    .iter()
+                    .filter(|(h, e, _)| *h == g && (k == 0 || fold_of_episode[*e] != k - 1))
+                    .map(|(_, _, o)| o)
+                    .collect();
+                fit_plan_atlas(&obs, cells[g].as_ref())
+            })
+            .collect();
+        for (&(g, k), fit) in jobs.iter().zip(fits) {
+            fitted[k].push((group[g].0.clone(), fit));
+        }
+        pb.inc(group.len() as u64);
+    }
+    pb.finish_and_clear();
+    drop(by_plan);
     let atlas_source = |what: &str| {
         format!(
             "alfred-prep calibrate {}: scene atlas (fit {}) over {}{what}",
@@ -296,7 +389,8 @@ fn fit_all(
             cfg.fit_splits.join(","),
         )
     };
-    let mut atlas = fit_atlas(&by_plan, &cells, &|_| true, atlas_source(""));
+    let mut fitted = fitted.into_iter();
+    let mut atlas = atlas_of(fitted.next().expect("the committed fit"), atlas_source(""));
     let views = slice_views_under(
         (&fit_on, &refs, ctx, &mut report),
         (&plans, &table),
@@ -337,11 +431,9 @@ fn fit_all(
     let mut kfold: Vec<FidelitySample> = Vec::new();
     if folds >= 2 {
         let mut fold_atlases: Vec<Atlas> = Vec::with_capacity(folds);
-        for f in 0..folds {
-            let mut a = fit_atlas(
-                &by_plan,
-                &cells,
-                &|e| fold_of_episode[e] != f,
+        for (f, plans_fitted) in fitted.enumerate() {
+            let mut a = atlas_of(
+                plans_fitted,
                 atlas_source(&format!(", all but fold {f} of {folds}")),
             );
             let views = slice_views_under(
