@@ -944,13 +944,6 @@ pub type Prior = ([f64; 3], [f64; 3]);
 /// A floor plan's reachable cells (metres) and floor height.
 pub type PlanCells = (Vec<(f64, f64)>, f64);
 
-/// Fits one floor plan's atlas from its observations (`cells`: its
-/// reachable cells and floor height): those of every fit episode for the
-/// committed atlas, of the other folds' for a k-fold figure.
-pub fn fit_plan_atlas(obs: &[&Observation], cells: Option<&PlanCells>) -> PlanAtlas {
-    fit_plan(obs, cells)
-}
-
 /// The atlas of the floor plans' fits (a plan with nothing fitted is left
 /// out).
 pub fn atlas_of(plans: impl IntoIterator<Item = (String, PlanAtlas)>, source: String) -> Atlas {
@@ -1133,7 +1126,10 @@ fn support_top(
     Some(median(&mut band))
 }
 
-fn fit_plan(obs: &[&Observation], cells: Option<&PlanCells>) -> PlanAtlas {
+/// Fits one floor plan's atlas from its observations (`cells`: its
+/// reachable cells and floor height): those of every fit episode for the
+/// committed atlas, of the other folds' for a k-fold figure.
+pub fn fit_plan(obs: &[&Observation], cells: Option<&PlanCells>) -> PlanAtlas {
     let mut statics: BTreeMap<(String, bool), (Vec<View>, Prior)> = BTreeMap::new();
     let mut assets: BTreeMap<String, (Vec<View>, Prior)> = BTreeMap::new();
     for o in obs {

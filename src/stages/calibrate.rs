@@ -7,9 +7,7 @@ use std::path::PathBuf;
 use crate::alfred::source::{read_episode_full, EpisodeRef};
 use crate::alfred::traj::{Episode, Parsed, Reason, Rejection};
 use crate::detect::oracle::OracleDetector;
-use crate::fit::atlas::{
-    atlas_of, fit_plan_atlas, observations, plan_cells, Observation, PlanCells,
-};
+use crate::fit::atlas::{atlas_of, fit_plan, observations, plan_cells, Observation, PlanCells};
 use crate::fit::fidelity::{
     fidelity_markdown, fidelity_samples, figures, fit, fit_put_rules, fit_slice_rules,
     held_detections, pose_keys, refine, rule_samples, size_samples, ClassSamples, FidelitySample,
@@ -302,16 +300,17 @@ fn fit_all(
             .into_iter()
             .collect()
     })?;
-    // Per floor plan, its episodes (in path order) and their numbers.
-    let mut by_plan: BTreeMap<String, Vec<(usize, EpisodeRef)>> = BTreeMap::new();
-    let mut floor_y: BTreeMap<String, f64> = BTreeMap::new();
+    // Per floor plan, the floor height its first episode gives and its
+    // episodes (in path order) with their numbers.
+    type PlanEpisodes = (f64, Vec<(usize, EpisodeRef)>);
+    let mut by_plan: BTreeMap<String, PlanEpisodes> = BTreeMap::new();
     let mut fold_of_episode: Vec<usize> = Vec::new();
     let mut keys: Vec<Vec<PoseKey>> = Vec::new();
     for (e, a) in per_episode.into_iter().enumerate() {
-        floor_y.entry(a.floor_plan.clone()).or_insert(a.floor_y);
         by_plan
             .entry(a.floor_plan)
-            .or_default()
+            .or_insert_with(|| (a.floor_y, Vec::new()))
+            .1
             .push((e, a.episode));
         fold_of_episode.push(a.fold);
         keys.push(a.keys);
@@ -322,31 +321,29 @@ fn fit_all(
     };
     let pb = crate::pipeline::progress::bar(by_plan.len() as u64, "atlas", ctx.progress);
     let mut fitted: Vec<Vec<(String, PlanAtlas)>> = vec![Vec::new(); 1 + fold_fits];
-    let plan_list: Vec<(&String, &Vec<(usize, EpisodeRef)>)> = by_plan.iter().collect();
+    let plan_list: Vec<(&String, &PlanEpisodes)> = by_plan.iter().collect();
     // A few floor plans at a time, so that the fits keep every thread busy.
     for group in plan_list.chunks(PLANS_AT_ONCE * ctx.jobs.max(1)) {
-        let mut members: Vec<&(usize, EpisodeRef)> = group.iter().flat_map(|(_, m)| *m).collect();
-        members.sort_by_key(|(e, _)| *e);
-        let number: std::collections::HashMap<&std::path::Path, usize> = members
-            .iter()
-            .map(|(e, r)| (r.path.as_path(), *e))
-            .collect();
-        let plan_of: std::collections::HashMap<&str, usize> = group
+        // Each of the group's episodes, in path order, with its floor
+        // plan in the group and its number.
+        let mut members: Vec<(usize, usize, &EpisodeRef)> = group
             .iter()
             .enumerate()
-            .map(|(g, (fp, _))| (fp.as_str(), g))
+            .flat_map(|(g, (_, (_, m)))| m.iter().map(move |(e, r)| (g, *e, r)))
             .collect();
-        let group_refs: Vec<EpisodeRef> = members.iter().map(|(_, r)| r.clone()).collect();
+        members.sort_by_key(|(_, e, _)| *e);
+        let number: std::collections::HashMap<&std::path::Path, (usize, usize)> = members
+            .iter()
+            .map(|(g, e, r)| (r.path.as_path(), (*g, *e)))
+            .collect();
+        let group_refs: Vec<EpisodeRef> = members.iter().map(|(_, _, r)| (*r).clone()).collect();
         // The group's observations in path order: (floor plan in the
         // group, episode number, observation).
         let observed = over_refs(&fit_on, &group_refs, &quiet, &mut report, |r, ep| {
-            let (Some(&g), Some(scene)) = (
-                plan_of.get(ep.floor_plan.as_str()),
-                scene_of(ep, &plans, &table, None),
-            ) else {
+            let Some(scene) = scene_of(ep, &plans, &table, None) else {
                 return Vec::new();
             };
-            let e = number[r.path.as_path()];
+            let (g, e) = number[r.path.as_path()];
             observations(ep, scene, &table)
                 .into_iter()
                 .map(|o| (g, e, o))
@@ -354,10 +351,10 @@ fn fit_all(
         })?;
         let cells: Vec<Option<PlanCells>> = group
             .iter()
-            .map(|(fp, _)| {
+            .map(|(fp, (floor_y, _))| {
                 let layout = plans.get(fp);
                 let cells = layout.as_ref().as_ref().ok();
-                cells.map(|(layout, _)| plan_cells(layout, floor_y[*fp]))
+                cells.map(|(layout, _)| plan_cells(layout, *floor_y))
             })
             .collect();
         let jobs: Vec<(usize, usize)> = (0..group.len())
@@ -371,7 +368,7 @@ fn fit_all(
                     .filter(|(h, e, _)| *h == g && (k == 0 || fold_of_episode[*e] != k - 1))
                     .map(|(_, _, o)| o)
                     .collect();
-                fit_plan_atlas(&obs, cells[g].as_ref())
+                fit_plan(&obs, cells[g].as_ref())
             })
             .collect();
         for (&(g, k), fit) in jobs.iter().zip(fits) {
