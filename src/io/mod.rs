@@ -2,6 +2,7 @@
 
 pub mod draw;
 pub mod manifest;
+pub mod one_group;
 pub mod outdir;
 pub mod parquet;
 pub mod shard;

@@ -13,8 +13,9 @@ use crate::alfred::layout::Layout;
 use crate::alfred::source::cap_bytes;
 
 use crate::eval::report::{metrics_json, metrics_markdown, SetAcc};
-use crate::eval::rollout::{parse_leaderboard, parse_line, Mode, Rollout};
+use crate::eval::rollout::{parse_leaderboard, parse_line, Leaderboard, Mode, Rollout};
 use crate::eval::score::{self, Unit, UnitScore, NO_INSTRUCTION};
+use crate::io::one_group::OneGroupWriter;
 use crate::io::parquet::OutputFile;
 use crate::io::{manifest, outdir::Staging, IoError};
 use crate::nav::{replay_nav_unit, walkable, DistanceField};
@@ -155,49 +156,88 @@ struct NavJob {
     goal_pred: Vec<Option<[f64; 2]>>,
 }
 
-fn unit_key(r: &Rollout) -> (String, usize, Mode, Option<usize>) {
-    (r.task_id.clone(), r.repeat_idx, r.mode, r.subgoal_idx)
+/// A unit, its episode by number: (episode, repeat_idx, mode, subgoal_idx
+/// + 1 or 0). Checked units only, whose indices are the episode's.
+type UnitKey = (u32, u32, Mode, u32);
+
+/// The key of a checked unit, numbering its episode in `episodes` (first
+/// seen, first numbered): a file's keys take a few bytes a unit, its
+/// task_ids one string an episode.
+fn unit_key(episodes: &mut HashMap<String, u32>, r: &Rollout) -> UnitKey {
+    let e = match episodes.get(&r.task_id) {
+        Some(&e) => e,
+        None => {
+            let e = episodes.len() as u32;
+            episodes.insert(r.task_id.clone(), e);
+            e
+        }
+    };
+    let sub = r.subgoal_idx.map_or(0, |k| k as u32 + 1);
+    (e, r.repeat_idx as u32, r.mode, sub)
 }
 
 /// A line of a rollout file, or why it was not read (`too_large`,
 /// `invalid_utf8`).
 type Line = Result<String, (&'static str, String)>;
 
-/// Splits a rollout file into lines, each at most `cap` bytes: a longer
-/// line is skipped to its end without being held, a line of invalid UTF-8
-/// is reported on its own.
-fn read_lines(mut r: impl std::io::BufRead, cap: u64) -> std::io::Result<Vec<Line>> {
-    let mut out = Vec::new();
-    let mut line: Vec<u8> = Vec::new();
-    let mut len: u64 = 0;
-    loop {
-        let buf = r.fill_buf()?;
-        if buf.is_empty() {
-            break;
-        }
-        let (chunk, end) = match buf.iter().position(|&b| b == b'\n') {
-            Some(k) => (&buf[..k], Some(k + 1)),
-            None => (buf, None),
-        };
-        len += chunk.len() as u64;
-        if len <= cap {
-            line.extend_from_slice(chunk);
-        }
-        let used = end.unwrap_or(buf.len());
-        r.consume(used);
-        if end.is_some() {
-            out.push(finish_line(&mut line, len, cap));
-            len = 0;
-        }
-    }
-    if len > 0 || !line.is_empty() {
-        out.push(finish_line(&mut line, len, cap));
-    }
-    Ok(out)
+/// A rollout file's lines, read one at a time, each at most `cap` bytes: a
+/// longer line is skipped to its end without being held, a line of invalid
+/// UTF-8 is reported on its own.
+struct Lines<R> {
+    r: R,
+    cap: u64,
+    done: bool,
 }
 
-fn finish_line(line: &mut Vec<u8>, len: u64, cap: u64) -> Line {
-    let bytes = std::mem::take(line);
+impl<R: std::io::BufRead> Lines<R> {
+    fn new(r: R, cap: u64) -> Self {
+        Lines {
+            r,
+            cap,
+            done: false,
+        }
+    }
+}
+
+impl<R: std::io::BufRead> Iterator for Lines<R> {
+    type Item = std::io::Result<Line>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.done {
+            return None;
+        }
+        let mut line: Vec<u8> = Vec::new();
+        let mut len: u64 = 0;
+        loop {
+            let buf = match self.r.fill_buf() {
+                Ok(b) => b,
+                Err(e) => {
+                    self.done = true;
+                    return Some(Err(e));
+                }
+            };
+            if buf.is_empty() {
+                self.done = true;
+                return (len > 0).then(|| Ok(finish_line(line, len, self.cap)));
+            }
+            let (chunk, end) = match buf.iter().position(|&b| b == b'\n') {
+                Some(k) => (&buf[..k], Some(k + 1)),
+                None => (buf, None),
+            };
+            len += chunk.len() as u64;
+            if len <= self.cap {
+                line.extend_from_slice(chunk);
+            }
+            let used = end.unwrap_or(buf.len());
+            self.r.consume(used);
+            if end.is_some() {
+                return Some(Ok(finish_line(line, len, self.cap)));
+            }
+        }
+    }
+}
+
+fn finish_line(bytes: Vec<u8>, len: u64, cap: u64) -> Line {
     if len > cap {
         return Err((
             "too_large",
@@ -207,8 +247,229 @@ fn finish_line(line: &mut Vec<u8>, len: u64, cap: u64) -> Line {
     String::from_utf8(bytes).map_err(|e| ("invalid_utf8", format!("not UTF-8: {e}")))
 }
 
+/// Whether a rollout file is a leaderboard submission (one JSON document,
+/// not lines), read whole only when it can be one: a file of at most `cap`
+/// bytes whose first line is not a JSON value on its own (a document over
+/// several lines, or a broken line), or is a leaderboard on its own.
+fn leaderboard_of(
+    f: &mut std::fs::File,
+    size: u64,
+    cap: u64,
+) -> std::io::Result<Option<Leaderboard>> {
+    use std::io::{Read, Seek};
+    if size > cap {
+        return Ok(None);
+    }
+    let first = Lines::new(std::io::BufReader::new(&mut *f), cap).next();
+    let whole_needed = match first {
+        None => false,
+        Some(Ok(Ok(line))) => {
+            serde_json::from_str::<serde::de::IgnoredAny>(&line).is_err()
+                || parse_leaderboard(&line).is_some()
+        }
+        Some(Ok(Err(_))) => false,
+        Some(Err(e)) => return Err(e),
+    };
+    let mut lb = None;
+    if whole_needed {
+        f.rewind()?;
+        let mut b = Vec::new();
+        (&mut *f).take(cap + 1).read_to_end(&mut b)?;
+        lb = std::str::from_utf8(&b).ok().and_then(parse_leaderboard);
+    }
+    f.rewind()?;
+    Ok(lb)
+}
+
+/// How many unit rows are scored and written at a time.
+const BATCH_ROWS: usize = 8 * 1024;
+
+/// What a rejected unit's navigation is sorted by: (floor plan, target,
+/// row), the order the units are scored in.
+type NavKey = (String, (i32, i32, i32), usize);
+
+/// The units read and not yet scored: they are scored, counted into their
+/// set and written a batch at a time, so that memory holds one batch of
+/// units however long the rollout files are.
+struct Batches<'a> {
+    cfg: &'a EvalConfig,
+    cap: u64,
+    extra_cells: crate::nav::ExtraCells,
+    /// Each floor plan's layout graph and walkable cells (`None`: no usable
+    /// layout), loaded once.
+    layouts: HashMap<String, Option<FloorPlanGrid>>,
+    rows: Vec<UnitScore>,
+    set_of_row: Vec<usize>,
+    nav_jobs: Vec<NavJob>,
+    /// Rows scored before this batch.
+    done: usize,
+    /// Rows scored `ok`, and the others by status (`no_layout` apart).
+    ok: u64,
+    skipped: BTreeMap<String, u64>,
+    /// The units whose floor plan has no usable layout, with their
+    /// rejection; reported at the end in the order of [`NavKey`].
+    no_layout: Vec<(NavKey, RejectedInput)>,
+    /// `per_unit.parquet`, the same bytes as one write of every row.
+    writer: OneGroupWriter,
+}
+
+fn parquet_err(e: parquet::errors::ParquetError) -> IoError {
+    IoError::parquet(Path::new("per_unit.parquet"), e)
+}
+
+impl<'a> Batches<'a> {
+    fn new(
+        cfg: &'a EvalConfig,
+        cap: u64,
+        extra_cells: crate::nav::ExtraCells,
+    ) -> Result<Self, IoError> {
+        let schema = schema::per_unit();
+        let version = schema
+            .metadata()
+            .get(crate::io::parquet::SCHEMA_VERSION_KEY)
+            .cloned()
+            .unwrap_or_default();
+        let writer =
+            OneGroupWriter::try_new(schema, crate::io::parquet::writer_properties(&version))
+                .map_err(parquet_err)?;
+        Ok(Batches {
+            cfg,
+            cap,
+            extra_cells,
+            layouts: HashMap::new(),
+            rows: Vec::new(),
+            set_of_row: Vec::new(),
+            nav_jobs: Vec::new(),
+            done: 0,
+            ok: 0,
+            skipped: BTreeMap::new(),
+            no_layout: Vec::new(),
+            writer,
+        })
+    }
+
+    /// Units taken so far.
+    fn units(&self) -> usize {
+        self.done + self.rows.len()
+    }
+
+    /// Scores the batch's navigation units, grouped by (floor plan, target)
+    /// so that each distance field is grown once for the batch, adds every
+    /// row to its set and writes the rows.
+    fn flush(
+        &mut self,
+        expert_cells: &HashMap<String, HashSet<(i32, i32)>>,
+        sets: &mut [(String, SetAcc)],
+    ) -> Result<(), IoError> {
+        let mut jobs = std::mem::take(&mut self.nav_jobs);
+        jobs.sort_by(|a, b| {
+            (&a.floor_plan, a.target, a.row).cmp(&(&b.floor_plan, b.target, b.row))
+        });
+        let (cfg, cap) = (self.cfg, self.cap);
+        let mut g = 0;
+        while g < jobs.len() {
+            let mut end = g;
+            while end < jobs.len()
+                && jobs[end].floor_plan == jobs[g].floor_plan
+                && jobs[end].target == jobs[g].target
+            {
+                end += 1;
+            }
+            let fp = &jobs[g].floor_plan;
+            let extra_cells = &self.extra_cells;
+            let entry = self.layouts.entry(fp.clone()).or_insert_with(|| {
+                match Layout::load(&cfg.layouts, fp, cap) {
+                    Ok(l) => {
+                        let extra = expert_cells.get(fp).into_iter().flatten().copied();
+                        let grid = extra_cells.get(fp).into_iter().flatten().copied();
+                        let w = walkable(&l, extra.chain(grid));
+                        Some((l, w))
+                    }
+                    Err(e) => {
+                        eprintln!("alfred-prep: {e}");
+                        None
+                    }
+                }
+            });
+            match entry {
+                Some((layout, walk)) => {
+                    let mut field = DistanceField::new(layout, jobs[g].target);
+                    for job in &jobs[g..end] {
+                        let (o, visited) = replay_nav_unit(
+                            job.start,
+                            &job.actions,
+                            job.subgoal == 0,
+                            walk,
+                            &mut field,
+                            &job.goal,
+                        );
+                        let row = &mut self.rows[job.row];
+                        score::fill_nav(row, job.expert_pl, &o);
+                        if let Some(goal_pose) = &job.goal_pose {
+                            score::fill_goal_error(row, &job.goal_pred, &visited, goal_pose);
+                        }
+                    }
+                }
+                None => {
+                    for job in &jobs[g..end] {
+                        self.rows[job.row].status = "no_layout".into();
+                        sets[self.set_of_row[job.row]].1.rejected += 1;
+                        let rejected = RejectedInput {
+                            path: format!("{}", cfg.layouts.display()),
+                            reason: "no_layout".into(),
+                            detail: format!(
+                                "no usable layout for {fp} in {}",
+                                cfg.layouts.display()
+                            ),
+                        };
+                        self.no_layout
+                            .push(((fp.clone(), job.target, self.done + job.row), rejected));
+                    }
+                }
+            }
+            g = end;
+        }
+        for (row, set) in self.rows.iter().zip(&self.set_of_row) {
+            sets[*set].1.add(row);
+            match row.status.as_str() {
+                "ok" => self.ok += 1,
+                "no_layout" => {}
+                s => *self.skipped.entry(s.to_string()).or_default() += 1,
+            }
+        }
+        self.writer
+            .write(&per_unit_batch(&self.rows)?)
+            .map_err(parquet_err)?;
+        self.done += self.rows.len();
+        self.rows.clear();
+        self.set_of_row.clear();
+        Ok(())
+    }
+}
+
+/// Counts a rejected input and says so on stderr.
+fn reject(report: &mut RunReport, path: String, reason: &str, detail: String) {
+    eprintln!("alfred-prep: left out {path}: {reason}: {detail}");
+    *report.rejected.entry(reason.to_string()).or_default() += 1;
+    report.errors.push(RejectedInput {
+        path,
+        reason: reason.into(),
+        detail,
+    });
+}
+
 /// Runs the stage.
 pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> {
+    run_in_batches(cfg, ctx, BATCH_ROWS)
+}
+
+/// Runs the stage, scoring `batch_rows` units at a time (the outputs do
+/// not depend on it).
+fn run_in_batches(
+    cfg: &EvalConfig,
+    ctx: &StageCtx,
+    batch_rows: usize,
+) -> Result<EvalSummary, StageError> {
     let start = Instant::now();
     let cap = cap_bytes(cfg.max_file_mb);
     let extra_cells = match &cfg.grid {
@@ -217,48 +478,20 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
     };
     let mut index = index_episodes(&cfg.data, cap, ctx.jobs, ctx.progress)?;
     let mut report = RunReport::default();
-    let mut rows: Vec<UnitScore> = Vec::new();
-    let mut nav_jobs: Vec<NavJob> = Vec::new();
+    let mut batches = Batches::new(cfg, cap, extra_cells)?;
     let mut sets: Vec<(String, SetAcc)> = Vec::new();
-    let mut set_of_row: Vec<usize> = Vec::new();
-    let reject = |report: &mut RunReport, path: String, reason: &str, detail: String| {
-        eprintln!("alfred-prep: left out {path}: {reason}: {detail}");
-        *report.rejected.entry(reason.to_string()).or_default() += 1;
-        report.errors.push(RejectedInput {
-            path,
-            reason: reason.into(),
-            detail,
-        });
-    };
     let scoring_start = Instant::now();
     for (name, file) in &cfg.rollouts {
         let set_idx = sets.len();
         sets.push((name.clone(), SetAcc::default()));
         // A regular file only: a FIFO, a device (`/dev/zero`) or a socket
         // could be read forever.
-        let (f, _) = crate::alfred::source::open_regular(file, u64::MAX)
+        let (mut f, _) = crate::alfred::source::open_regular(file, u64::MAX)
             .map_err(|e| IoError::file(file, std::io::Error::other(e.to_string())))?;
         let size = f.metadata().map_err(|e| IoError::file(file, e))?.len();
         // A leaderboard file is one JSON document; rollouts are lines, each
         // read on its own (capped: a huge or broken line costs only itself).
-        let mut f = Some(f);
-        let whole = if size <= cap {
-            use std::io::Read;
-            let mut b = Vec::new();
-            f.take()
-                .expect("the file is open")
-                .take(cap + 1)
-                .read_to_end(&mut b)
-                .map_err(|e| IoError::file(file, e))?;
-            Some(b)
-        } else {
-            None
-        };
-        let leaderboard = whole
-            .as_deref()
-            .and_then(|b| std::str::from_utf8(b).ok())
-            .and_then(parse_leaderboard);
-        if let Some(lb) = leaderboard {
+        if let Some(lb) = leaderboard_of(&mut f, size, cap).map_err(|e| IoError::file(file, e))? {
             // Leaderboard files carry no ground truth: validate them only.
             for (place, problem) in &lb.problems {
                 reject(
@@ -283,16 +516,10 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
             }
             continue;
         }
-        let mut seen = HashSet::new();
-        let lines = match whole {
-            Some(b) => read_lines(std::io::Cursor::new(b), cap),
-            None => read_lines(
-                std::io::BufReader::new(f.take().expect("the file is open")),
-                cap,
-            ),
-        }
-        .map_err(|e| IoError::file(file, e))?;
-        for (i, line) in lines.into_iter().enumerate() {
+        let mut seen: HashSet<UnitKey> = HashSet::new();
+        let mut numbered: HashMap<String, u32> = HashMap::new();
+        for (i, line) in Lines::new(std::io::BufReader::new(f), cap).enumerate() {
+            let line = line.map_err(|e| IoError::file(file, e))?;
             let place = format!("{}:{}", file.display(), i + 1);
             let line = match line {
                 Ok(l) if l.trim().is_empty() => continue,
@@ -344,7 +571,7 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
                     continue;
                 }
             };
-            if !seen.insert(unit_key(&r)) {
+            if !seen.insert(unit_key(&mut numbered, &r)) {
                 reject(
                     &mut report,
                     place,
@@ -370,11 +597,11 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
                         row.status = NO_INSTRUCTION.into();
                     } else if let (true, Some(loc)) = (sub.is_nav(), sub.location) {
                         // What scoring the unit needs of its episode, so
-                        // that no episode is held until the end.
+                        // that no episode is held until its batch is scored.
                         let (poses, last) = replay(ep);
                         let (start_t, _) = subgoal_spans(ep)[k];
-                        nav_jobs.push(NavJob {
-                            row: rows.len(),
+                        batches.nav_jobs.push(NavJob {
+                            row: batches.rows.len(),
                             floor_plan: ep.floor_plan.clone(),
                             target: (loc.gx, loc.gz, loc.dir),
                             subgoal: k,
@@ -391,91 +618,33 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
                     }
                 }
             }
-            rows.push(row);
-            set_of_row.push(set_idx);
+            batches.rows.push(row);
+            batches.set_of_row.push(set_idx);
+            if batches.rows.len() >= batch_rows {
+                batches.flush(&index.expert_cells, &mut sets)?;
+            }
         }
     }
-
-    // Navigation units, grouped by (floor plan, target) so that each
-    // distance field is grown once and shared.
-    nav_jobs
-        .sort_by(|a, b| (&a.floor_plan, a.target, a.row).cmp(&(&b.floor_plan, b.target, b.row)));
-    let mut layouts: HashMap<String, Option<FloorPlanGrid>> = HashMap::new();
-    let mut g = 0;
-    while g < nav_jobs.len() {
-        let mut end = g;
-        while end < nav_jobs.len()
-            && nav_jobs[end].floor_plan == nav_jobs[g].floor_plan
-            && nav_jobs[end].target == nav_jobs[g].target
-        {
-            end += 1;
-        }
-        let fp = nav_jobs[g].floor_plan.clone();
-        let entry = layouts.entry(fp.clone()).or_insert_with(|| {
-            match Layout::load(&cfg.layouts, &fp, cap) {
-                Ok(l) => {
-                    let extra = index.expert_cells.get(&fp).into_iter().flatten().copied();
-                    let grid = extra_cells.get(&fp).into_iter().flatten().copied();
-                    let w = walkable(&l, extra.chain(grid));
-                    Some((l, w))
-                }
-                Err(e) => {
-                    eprintln!("alfred-prep: {e}");
-                    None
-                }
-            }
-        });
-        match entry {
-            Some((layout, walk)) => {
-                let mut field = DistanceField::new(layout, nav_jobs[g].target);
-                for job in &nav_jobs[g..end] {
-                    let (o, visited) = replay_nav_unit(
-                        job.start,
-                        &job.actions,
-                        job.subgoal == 0,
-                        walk,
-                        &mut field,
-                        &job.goal,
-                    );
-                    score::fill_nav(&mut rows[job.row], job.expert_pl, &o);
-                    if let Some(goal_pose) = &job.goal_pose {
-                        score::fill_goal_error(
-                            &mut rows[job.row],
-                            &job.goal_pred,
-                            &visited,
-                            goal_pose,
-                        );
-                    }
-                }
-            }
-            None => {
-                for job in &nav_jobs[g..end] {
-                    rows[job.row].status = "no_layout".into();
-                    let detail = format!("no usable layout for {fp} in {}", cfg.layouts.display());
-                    reject(
-                        &mut report,
-                        format!("{}", cfg.layouts.display()),
-                        "no_layout",
-                        detail,
-                    );
-                    sets[set_of_row[job.row]].1.rejected += 1;
-                }
-            }
-        }
-        g = end;
-    }
+    batches.flush(&index.expert_cells, &mut sets)?;
     let scoring_seconds = scoring_start.elapsed().as_secs_f64();
-    for (row, set) in rows.iter().zip(&set_of_row) {
-        sets[*set].1.add(row);
+    let units = batches.units();
+    report.written = batches.ok;
+    report.skipped = std::mem::take(&mut batches.skipped);
+    // The units without a layout, in the order they were scored in had
+    // every unit been sorted at once.
+    let mut no_layout = std::mem::take(&mut batches.no_layout);
+    no_layout.sort_by(|a, b| a.0.cmp(&b.0));
+    for (_, r) in no_layout {
+        reject(&mut report, r.path, &r.reason, r.detail);
     }
-    report.written = rows.iter().filter(|r| r.status == "ok").count() as u64;
+    let per_unit = batches.writer.into_inner().map_err(parquet_err)?;
 
     // Outputs: all four files are written into the staging folder, then
     // renamed into OUT.
     std::fs::create_dir_all(&cfg.out).map_err(|e| IoError::file(&cfg.out, e))?;
     let staging = Staging::new(&cfg.out, "eval")?;
     let mut files: Vec<(&str, Vec<u8>)> = Vec::new();
-    files.push(("per_unit.parquet", per_unit_parquet(&rows)?));
+    files.push(("per_unit.parquet", per_unit));
     let metrics = metrics_json(&sets);
     let mut text = serde_json::to_string_pretty(&metrics).expect("JSON serialises");
     text.push('\n');
@@ -504,7 +673,7 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
         outputs.push(OutputFile {
             path: name.to_string(),
             rows: if *name == "per_unit.parquet" {
-                rows.len() as u64
+                units as u64
             } else {
                 0
             },
@@ -512,14 +681,6 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
         });
     }
     staging.commit_files(&files.iter().map(|(n, _)| *n).collect::<Vec<_>>())?;
-    let mut skipped: BTreeMap<String, u64> = BTreeMap::new();
-    for r in rows
-        .iter()
-        .filter(|r| r.status != "ok" && r.status != "no_layout")
-    {
-        *skipped.entry(r.status.clone()).or_default() += 1;
-    }
-    report.skipped = skipped;
     let seconds = start.elapsed().as_secs_f64();
     let entry = manifest_entry(
         cfg,
@@ -532,35 +693,123 @@ pub fn run(cfg: &EvalConfig, ctx: &StageCtx) -> Result<EvalSummary, StageError> 
     manifest::update_stage(&cfg.out, "eval", entry)?;
     Ok(EvalSummary {
         report,
-        units: rows.len(),
+        units,
         outputs,
         seconds,
         scoring_seconds,
     })
 }
 
-/// The rows as the bytes of `per_unit.parquet` (one zstd file).
-pub fn per_unit_parquet(rows: &[UnitScore]) -> Result<Vec<u8>, IoError> {
-    let schema = schema::per_unit();
-    let version = schema
-        .metadata()
-        .get(crate::io::parquet::SCHEMA_VERSION_KEY)
-        .cloned()
-        .unwrap_or_default();
-    let mut buf = Vec::new();
-    let err = |e| IoError::parquet(Path::new("per_unit.parquet"), e);
-    let mut w = parquet::arrow::ArrowWriter::try_new(
-        &mut buf,
-        schema,
-        Some(crate::io::parquet::writer_properties(&version)),
-    )
-    .map_err(err)?;
-    w.write(&per_unit_batch(rows)?).map_err(err)?;
-    w.close().map_err(err)?;
-    Ok(buf)
-}
-
 /// The rows as one `per_unit` batch.
 pub fn per_unit_batch(rows: &[UnitScore]) -> Result<RecordBatch, IoError> {
     schema::batch("per_unit", schema::per_unit(), UnitScore::columns(rows))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lines(text: &[u8], cap: u64) -> Vec<Line> {
+        Lines::new(text, cap).map(Result::unwrap).collect()
+    }
+
+    #[test]
+    fn lines_are_capped_and_checked_one_at_a_time() {
+        let got = lines(b"ab\n\ncdefgh\n\xff\nlast", 4);
+        assert_eq!(got[0], Ok("ab".into()));
+        assert_eq!(got[1], Ok(String::new()));
+        assert_eq!(got[2].as_ref().unwrap_err().0, "too_large");
+        assert_eq!(got[3].as_ref().unwrap_err().0, "invalid_utf8");
+        assert_eq!(got[4], Ok("last".into()));
+        assert_eq!(got.len(), 5);
+        assert_eq!(lines(b"a\n", 4), vec![Ok("a".to_string())]);
+        assert!(lines(b"", 4).is_empty());
+    }
+
+    fn leaderboard(text: &str) -> Option<Leaderboard> {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("f");
+        std::fs::write(&p, text).unwrap();
+        let mut f = std::fs::File::open(&p).unwrap();
+        let lb = leaderboard_of(&mut f, text.len() as u64, 1 << 20).unwrap();
+        // The file is rewound for the lines.
+        let mut rest = String::new();
+        std::io::Read::read_to_string(&mut f, &mut rest).unwrap();
+        assert_eq!(rest, text);
+        lb
+    }
+
+    #[test]
+    fn a_leaderboard_is_one_document_on_one_line_or_many() {
+        let one = r#"{"tests_seen": [{"trial_a": [{"action": "MoveAhead"}]}], "tests_unseen": []}"#;
+        let lb = leaderboard(one).unwrap();
+        assert_eq!(lb.entries.len(), 1);
+        let pretty =
+            serde_json::to_string_pretty(&serde_json::from_str::<serde_json::Value>(one).unwrap())
+                .unwrap();
+        assert_eq!(leaderboard(&pretty).unwrap().entries, lb.entries);
+        assert_eq!(
+            leaderboard(&format!("\n{one}\n\n")).unwrap().entries,
+            lb.entries
+        );
+        // Lines, not one document.
+        let record = r#"{"task_id": "trial_a", "repeat_idx": 0, "mode": "goal", "actions": []}"#;
+        assert!(leaderboard(&format!("{record}\n{record}\n")).is_none());
+        assert!(leaderboard(&format!("{one}\n{record}\n")).is_none());
+        assert!(leaderboard(&format!("{{broken\n{record}\n")).is_none());
+        assert!(leaderboard("").is_none());
+    }
+
+    /// The fixture's expert and truncated rollouts, scored a few units at a
+    /// time and all at once: the same files.
+    #[test]
+    fn batches_do_not_change_the_outputs() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures");
+        let data = root.join("alfred");
+        let d = tempfile::tempdir().unwrap();
+        let mut rollouts = Vec::new();
+        for (name, policy) in [("expert", "expert"), ("t3", "truncate:3")] {
+            let policy = crate::stages::rollouts::Policy::parse(policy).unwrap();
+            let mut text = String::new();
+            for r in crate::alfred::source::list_episodes(&data, None).unwrap() {
+                if let Ok(crate::alfred::traj::Parsed::Episode(ep)) =
+                    crate::alfred::source::read_episode(&r, 1 << 26)
+                {
+                    for m in [Mode::TeacherForced, Mode::Subgoal, Mode::Goal] {
+                        for r in crate::stages::rollouts::episode_rollouts(&ep, policy, m) {
+                            text.push_str(&crate::eval::rollout::to_line(&r));
+                            text.push('\n');
+                        }
+                    }
+                }
+            }
+            let p = d.path().join(format!("{name}.jsonl"));
+            std::fs::write(&p, text).unwrap();
+            rollouts.push((name.to_string(), p));
+        }
+        let ctx = StageCtx::new(Some(1), false);
+        let outputs = |batch: usize| {
+            let cfg = EvalConfig {
+                data: data.clone(),
+                layouts: root.join("layouts"),
+                rollouts: rollouts.clone(),
+                grid: None,
+                max_file_mb: 64,
+                out: d.path().join(format!("out{batch}")),
+            };
+            let s = run_in_batches(&cfg, &ctx, batch).unwrap();
+            assert!(s.units > 20, "{} units", s.units);
+            [
+                "per_unit.parquet",
+                "metrics.json",
+                "metrics.md",
+                "metrics.png",
+            ]
+            .map(|f| std::fs::read(cfg.out.join(f)).unwrap())
+        };
+        let whole = outputs(usize::MAX);
+        for batch in [1, 3, 7] {
+            assert!(outputs(batch) == whole, "batches of {batch}");
+        }
+    }
 }
