@@ -768,18 +768,38 @@ mod tests {
         let data = root.join("alfred");
         let d = tempfile::tempdir().unwrap();
         let mut rollouts = Vec::new();
-        for (name, policy) in [("expert", "expert"), ("t3", "truncate:3")] {
-            let policy = crate::stages::rollouts::Policy::parse(policy).unwrap();
+        // Each navigation subgoal as the expert walked it and without its
+        // last `cut` actions, and each episode teacher forced.
+        for (name, cut) in [("expert", 0), ("t3", 3)] {
             let mut text = String::new();
             for r in crate::alfred::source::list_episodes(&data, None).unwrap() {
-                if let Ok(crate::alfred::traj::Parsed::Episode(ep)) =
+                let Ok(crate::alfred::traj::Parsed::Episode(ep)) =
                     crate::alfred::source::read_episode(&r, 1 << 26)
-                {
-                    for m in [Mode::TeacherForced, Mode::Subgoal, Mode::Goal] {
-                        for r in crate::stages::rollouts::episode_rollouts(&ep, policy, m) {
-                            text.push_str(&crate::eval::rollout::to_line(&r));
-                            text.push('\n');
-                        }
+                else {
+                    continue;
+                };
+                let all: Vec<_> = ep.low.iter().map(|a| a.action).collect();
+                for repeat_idx in 0..ep.annotations.len() {
+                    let mut units = vec![Rollout {
+                        task_id: ep.task_id.clone(),
+                        repeat_idx,
+                        mode: Mode::TeacherForced,
+                        actions: all.clone(),
+                        ..Rollout::default()
+                    }];
+                    for (k, (s, e)) in subgoal_spans(&ep).into_iter().enumerate() {
+                        units.push(Rollout {
+                            task_id: ep.task_id.clone(),
+                            repeat_idx,
+                            mode: Mode::Subgoal,
+                            subgoal_idx: Some(k),
+                            actions: all[s..e.saturating_sub(cut).max(s)].to_vec(),
+                            ..Rollout::default()
+                        });
+                    }
+                    for u in units {
+                        text.push_str(&crate::eval::rollout::to_line(&u));
+                        text.push('\n');
                     }
                 }
             }
@@ -788,10 +808,21 @@ mod tests {
             rollouts.push((name.to_string(), p));
         }
         let ctx = StageCtx::new(Some(1), false);
-        let outputs = |batch: usize| {
+        // Two floor plans without their layouts: their units are rejected,
+        // in the order of one sort of every unit.
+        let partial = d.path().join("layouts");
+        std::fs::create_dir(&partial).unwrap();
+        for f in std::fs::read_dir(root.join("layouts")).unwrap() {
+            let f = f.unwrap().path();
+            let name = f.file_name().unwrap().to_string_lossy().to_string();
+            if name.starts_with("FloorPlan8-") {
+                std::fs::copy(&f, partial.join(name)).unwrap();
+            }
+        }
+        let outputs = |batch: usize, layouts: &Path| {
             let cfg = EvalConfig {
                 data: data.clone(),
-                layouts: root.join("layouts"),
+                layouts: layouts.to_path_buf(),
                 rollouts: rollouts.clone(),
                 grid: None,
                 max_file_mb: 64,
@@ -799,17 +830,23 @@ mod tests {
             };
             let s = run_in_batches(&cfg, &ctx, batch).unwrap();
             assert!(s.units > 20, "{} units", s.units);
-            [
+            let files = [
                 "per_unit.parquet",
                 "metrics.json",
                 "metrics.md",
                 "metrics.png",
             ]
-            .map(|f| std::fs::read(cfg.out.join(f)).unwrap())
+            .map(|f| std::fs::read(cfg.out.join(f)).unwrap());
+            (files, serde_json::to_string(&s.report.errors).unwrap())
         };
-        let whole = outputs(usize::MAX);
-        for batch in [1, 3, 7] {
-            assert!(outputs(batch) == whole, "batches of {batch}");
+        for layouts in [root.join("layouts"), partial] {
+            let whole = outputs(usize::MAX, &layouts);
+            for batch in [1, 3, 7] {
+                assert!(outputs(batch, &layouts) == whole, "batches of {batch}");
+            }
+            if layouts.ends_with("layouts") && layouts.starts_with(d.path()) {
+                assert!(whole.1.contains("no_layout"), "{}", whole.1);
+            }
         }
     }
 }
