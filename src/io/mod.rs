@@ -77,58 +77,127 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
 /// system.
 pub fn write_atomic_in(path: &Path, bytes: &[u8], tmp_dir: Option<&Path>) -> Result<(), IoError> {
     use std::io::Write;
-    let dir = path.parent().unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).map_err(|e| IoError::file(dir, e))?;
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    // The temporary file is created new (a stale one of an earlier process
-    // with this PID is removed first, never followed if it is a link) and
-    // removed again whenever the write or the rename fails (a full disk),
-    // so nothing is left beside the outputs.
-    let write = |tmp: &Path| -> Result<(), IoError> {
-        let open = || {
-            std::fs::OpenOptions::new()
-                .write(true)
-                .create_new(true)
-                .open(tmp)
-        };
-        let mut f = match open() {
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
-                std::fs::remove_file(tmp).map_err(|e| IoError::file(tmp, e))?;
-                open()
+    let mut f = AtomicFile::create(path, tmp_dir)?;
+    f.write_all(bytes).map_err(|e| IoError::file(&f.tmp, e))?;
+    f.commit()
+}
+
+/// A file written in pieces that appears at its path whole or not at all:
+/// written to a temporary file (in `tmp_dir` when given, else beside the
+/// path), renamed over the path by [`AtomicFile::commit`], removed if it is
+/// dropped before.
+pub struct AtomicFile {
+    path: PathBuf,
+    tmp: PathBuf,
+    file: Option<std::io::BufWriter<std::fs::File>>,
+}
+
+/// Creates `tmp` new: a stale one of an earlier process with this PID is
+/// removed first, never followed if it is a link.
+fn create_new(tmp: &Path) -> Result<std::fs::File, IoError> {
+    let open = || {
+        std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(tmp)
+    };
+    match open() {
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+            std::fs::remove_file(tmp).map_err(|e| IoError::file(tmp, e))?;
+            open()
+        }
+        r => r,
+    }
+    .map_err(|e| IoError::file(tmp, e))
+}
+
+impl AtomicFile {
+    /// Starts the file at `path` (its folder is created).
+    pub fn create(path: &Path, tmp_dir: Option<&Path>) -> Result<Self, IoError> {
+        let dir = path.parent().unwrap_or(Path::new("."));
+        std::fs::create_dir_all(dir).map_err(|e| IoError::file(dir, e))?;
+        let tmp_dir = match tmp_dir {
+            Some(t) => {
+                std::fs::create_dir_all(t).map_err(|e| IoError::file(t, e))?;
+                t
             }
-            r => r,
-        }
-        .map_err(|e| IoError::file(tmp, e))?;
-        let done = f.write_all(bytes).and_then(|()| f.sync_all());
-        if let Err(e) = done {
-            drop(f);
-            let _ = std::fs::remove_file(tmp);
-            return Err(IoError::file(tmp, e));
-        }
-        Ok(())
-    };
-    let put = |tmp: &Path| -> Result<(), std::io::Error> {
-        std::fs::rename(tmp, path).inspect_err(|_| {
-            let _ = std::fs::remove_file(tmp);
+            None => dir,
+        };
+        let tmp = tmp_dir.join(Self::tmp_name(path));
+        let file = create_new(&tmp)?;
+        Ok(AtomicFile {
+            path: path.to_path_buf(),
+            tmp,
+            file: Some(std::io::BufWriter::new(file)),
         })
-    };
-    let tmp_name = format!(".{name}.tmp-{}", std::process::id());
-    if let Some(t) = tmp_dir {
-        std::fs::create_dir_all(t).map_err(|e| IoError::file(t, e))?;
-        let tmp = t.join(&tmp_name);
-        write(&tmp)?;
-        match put(&tmp) {
-            Ok(()) => return Ok(()),
-            Err(e) if e.kind() == std::io::ErrorKind::CrossesDevices => {}
-            Err(e) => return Err(IoError::file(path, e)),
+    }
+
+    fn tmp_name(path: &Path) -> String {
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        format!(".{name}.tmp-{}", std::process::id())
+    }
+
+    /// Writes the rest to disk and renames the file over its path (through
+    /// a copy beside the path when the temporary folder is on another file
+    /// system). On an error nothing is left behind.
+    pub fn commit(mut self) -> Result<(), IoError> {
+        let file = self.file.take().expect("committed once");
+        let done = file
+            .into_inner()
+            .map_err(|e| e.into_error())
+            .and_then(|f| f.sync_all());
+        if let Err(e) = done {
+            let _ = std::fs::remove_file(&self.tmp);
+            return Err(IoError::file(&self.tmp, e));
+        }
+        let renamed = std::fs::rename(&self.tmp, &self.path);
+        match renamed {
+            Ok(()) => Ok(()),
+            Err(e) if e.kind() == std::io::ErrorKind::CrossesDevices => {
+                let dir = self.path.parent().unwrap_or(Path::new("."));
+                let beside = dir.join(Self::tmp_name(&self.path));
+                let copied = create_new(&beside).and_then(|mut to| {
+                    let mut from =
+                        std::fs::File::open(&self.tmp).map_err(|e| IoError::file(&self.tmp, e))?;
+                    std::io::copy(&mut from, &mut to)
+                        .and_then(|_| to.sync_all())
+                        .map_err(|e| IoError::file(&beside, e))
+                });
+                let _ = std::fs::remove_file(&self.tmp);
+                let put = copied.and_then(|()| {
+                    std::fs::rename(&beside, &self.path).map_err(|e| IoError::file(&self.path, e))
+                });
+                if put.is_err() {
+                    let _ = std::fs::remove_file(&beside);
+                }
+                put
+            }
+            Err(e) => {
+                let _ = std::fs::remove_file(&self.tmp);
+                Err(IoError::file(&self.path, e))
+            }
         }
     }
-    let tmp = dir.join(&tmp_name);
-    write(&tmp)?;
-    put(&tmp).map_err(|e| IoError::file(path, e))
+}
+
+impl std::io::Write for AtomicFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.file.as_mut().expect("not committed").write(buf)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.file.as_mut().expect("not committed").flush()
+    }
+}
+
+impl Drop for AtomicFile {
+    fn drop(&mut self) {
+        if self.file.take().is_some() {
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+    }
 }
 
 /// A file name made safe from any string: only `[A-Za-z0-9._-]`, never `..`.
@@ -171,5 +240,60 @@ mod tests {
         write_atomic(&p, b"22").unwrap();
         assert_eq!(std::fs::read(&p).unwrap(), b"22");
         assert_eq!(std::fs::read_dir(d.path().join("a")).unwrap().count(), 1);
+    }
+
+    fn names(dir: &Path) -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    }
+
+    #[test]
+    fn an_atomic_file_appears_whole_or_not_at_all() {
+        use std::io::Write;
+        let d = tempfile::tempdir().unwrap();
+        let (p, tmp) = (d.path().join("out/r.jsonl"), d.path().join("tmp"));
+        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+        std::fs::write(&p, "old\n").unwrap();
+        // Dropped before the commit (an error on the way): the old file
+        // stays, no temporary file is left.
+        let mut f = AtomicFile::create(&p, Some(&tmp)).unwrap();
+        f.write_all(b"half").unwrap();
+        drop(f);
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "old\n");
+        assert!(names(&tmp).is_empty());
+        let mut f = AtomicFile::create(&p, Some(&tmp)).unwrap();
+        for i in 0..10_000 {
+            writeln!(f, "{i}").unwrap();
+        }
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "old\n");
+        f.commit().unwrap();
+        let text = std::fs::read_to_string(&p).unwrap();
+        assert_eq!(text.lines().count(), 10_000);
+        assert!(names(&tmp).is_empty());
+        assert_eq!(names(p.parent().unwrap()), ["r.jsonl"]);
+    }
+
+    /// A temporary folder on another file system (a tmpfs, where the
+    /// machine has one): the file is copied beside its path and renamed.
+    #[test]
+    fn an_atomic_file_crosses_file_systems() {
+        use std::io::Write;
+        let shm = Path::new("/dev/shm");
+        if !shm.is_dir() {
+            return;
+        }
+        let t = tempfile::tempdir_in(shm).unwrap();
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("r.jsonl");
+        let mut f = AtomicFile::create(&p, Some(t.path())).unwrap();
+        f.write_all(b"whole\n").unwrap();
+        f.commit().unwrap();
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "whole\n");
+        assert!(names(t.path()).is_empty());
+        assert_eq!(names(d.path()), ["r.jsonl"]);
     }
 }

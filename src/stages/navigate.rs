@@ -26,7 +26,7 @@ use crate::alfred::traj::{Episode, GridGoal};
 use crate::detect::{Detector, DetectorKind};
 use crate::eval::rollout::{to_line, Mode, Rollout, STOP};
 use crate::geometry::{view_camera, wrap_deg, Action, Pose, VIEWS};
-use crate::io::write_atomic_in;
+use crate::io::{AtomicFile, IoError};
 use crate::labels::tokens::{token, Token};
 use crate::nav::policy::{Policy, Rng, Truth};
 use crate::nav::{walkable, DistanceField, NavOutcome, Walker};
@@ -666,7 +666,11 @@ pub fn run(cfg: &NavigateConfig, ctx: &StageCtx) -> Result<NavigateSummary, Stag
     drop(index.episodes);
     let episodes = cfg.source.episodes("navigate");
     let mut report = RunReport::default();
-    let (mut text, mut units, mut successes, mut steps) = (String::new(), 0, 0, 0u64);
+    let (mut units, mut successes, mut steps) = (0, 0, 0u64);
+    // Written as the episodes come, into a file that appears whole (and
+    // not at all when an agent fails).
+    let path = cfg.out_file(ctx.shard);
+    let mut out = AtomicFile::create(&path, ctx.tmp_dir.as_deref())?;
     let mut failure: Option<AgentError> = None;
     episodes.drive(
         &episodes.list()?,
@@ -676,7 +680,8 @@ pub fn run(cfg: &NavigateConfig, ctx: &StageCtx) -> Result<NavigateSummary, Stag
         |c, report| {
             match c.work {
                 Some(Ok(Some((t, u, s, n)))) => {
-                    text.push_str(&t);
+                    out.write_all(t.as_bytes())
+                        .map_err(|e| IoError::file(&path, e))?;
                     units += u;
                     successes += s;
                     steps += n;
@@ -691,11 +696,7 @@ pub fn run(cfg: &NavigateConfig, ctx: &StageCtx) -> Result<NavigateSummary, Stag
     if let Some(e) = failure {
         return Err(StageError::Other(Box::new(e)));
     }
-    write_atomic_in(
-        &cfg.out_file(ctx.shard),
-        text.as_bytes(),
-        ctx.tmp_dir.as_deref(),
-    )?;
+    out.commit()?;
     Ok(NavigateSummary {
         report,
         units,

@@ -8,12 +8,13 @@ use serde_json::json;
 use crate::alfred::source::read_episode;
 use crate::alfred::traj::{Episode, Parsed};
 use crate::eval::rollout::{to_line, Mode, Rollout};
-use crate::io::write_atomic_in;
+use crate::io::{AtomicFile, IoError};
 use crate::pipeline::driver::{Episodes, Keep, Read};
 use crate::pipeline::report::RunReport;
 use crate::pipeline::stage::{by_name, MergeBy, Outcome, Stage, StageConfig, StageCtx};
 use crate::pipeline::StageError;
 use crate::replay::subgoal_spans;
+use std::io::Write;
 
 /// A reference policy.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -164,7 +165,9 @@ pub fn run(cfg: &RolloutsConfig, ctx: &StageCtx) -> Result<(RunReport, usize), S
         Keep::WithPlan,
         cap,
     );
-    let mut text = String::new();
+    // Written as the episodes come, into a file that appears whole.
+    let path = cfg.out_file(ctx.shard);
+    let mut out = AtomicFile::create(&path, ctx.tmp_dir.as_deref())?;
     let mut n = 0;
     let mut report = RunReport::default();
     episodes.drive(
@@ -184,18 +187,16 @@ pub fn run(cfg: &RolloutsConfig, ctx: &StageCtx) -> Result<(RunReport, usize), S
                     .collect();
                 report.written += u64::from(!rs.is_empty());
                 for r in rs {
-                    text.push_str(&to_line(&r));
-                    text.push('\n');
+                    let mut line = to_line(&r);
+                    line.push('\n');
+                    out.write_all(line.as_bytes())
+                        .map_err(|e| IoError::file(&path, e))?;
                     n += 1;
                 }
             }
             Ok(())
         },
     )?;
-    write_atomic_in(
-        &cfg.out_file(ctx.shard),
-        text.as_bytes(),
-        ctx.tmp_dir.as_deref(),
-    )?;
+    out.commit()?;
     Ok((report, n))
 }
