@@ -16,7 +16,7 @@ use anyhow::{anyhow, bail, Context};
 use serde_json::{json, Value};
 
 use crate::io::outdir::{overlap, Overlap};
-use crate::io::{manifest, write_atomic_in};
+use crate::io::{manifest, AtomicFile};
 use crate::pipeline::fingerprint::{shard_records, Fingerprints};
 use crate::pipeline::lock::{clear_leftovers, lock_output, state_tmp};
 use crate::pipeline::plan::{Commands, Pipeline, StageSpec};
@@ -108,17 +108,32 @@ fn merge(
     let out = spec.stage.out().to_path_buf();
     match spec.stage.merge_by() {
         MergeBy::Concatenate => {
-            // Concatenated in shard order: the unsharded file, line for line.
-            let mut text = Vec::new();
+            // Concatenated in shard order: the unsharded file, line for
+            // line, streamed (a shard at a time, a buffer at a time).
+            use std::io::{Read, Write};
+            let mut file = AtomicFile::create(&out, Some(tmp))?;
+            let mut hashed = crate::io::parquet::HashingWriter::new(&mut file);
+            let mut lines = 0usize;
+            let mut buf = vec![0u8; 1 << 16];
             for r in &recs {
                 let f = r
                     .outputs
                     .first()
                     .ok_or_else(|| anyhow!("a shard record of '{}' lists no file", spec.name))?;
-                text.extend(std::fs::read(&f.path).with_context(|| f.path.clone())?);
+                let mut shard = std::fs::File::open(&f.path).with_context(|| f.path.clone())?;
+                loop {
+                    let k = shard.read(&mut buf).with_context(|| f.path.clone())?;
+                    if k == 0 {
+                        break;
+                    }
+                    lines += buf[..k].iter().filter(|&&b| b == b'\n').count();
+                    hashed
+                        .write_all(&buf[..k])
+                        .with_context(|| out.display().to_string())?;
+                }
             }
-            write_atomic_in(&out, &text, Some(tmp))?;
-            let sha = crate::io::parquet::sha256_hex(&text);
+            let (_, sha) = hashed.finish();
+            file.commit()?;
             Ok((
                 Outcome {
                     exit_code,
@@ -126,7 +141,7 @@ fn merge(
                     summary: format!(
                         "{}: merged {n} shards ({} lines) into {}",
                         spec.stage.command(),
-                        text.iter().filter(|&&b| b == b'\n').count(),
+                        lines,
                         out.display()
                     ),
                     entry: Value::Null,
