@@ -121,7 +121,10 @@ impl AtomicFile {
                 std::fs::create_dir_all(t).map_err(|e| IoError::file(t, e))?;
                 t
             }
-            None => dir,
+            None => {
+                Self::remove_stale(dir, path);
+                dir
+            }
         };
         let tmp = tmp_dir.join(Self::tmp_name(path));
         let file = create_new(&tmp)?;
@@ -130,6 +133,32 @@ impl AtomicFile {
             tmp,
             file: Some(std::io::BufWriter::new(file)),
         })
+    }
+
+    /// Removes the temporary files of `path` that a process no longer
+    /// running left beside it (killed before its commit): `.NAME.tmp-PID`
+    /// with no `/proc/PID`. A link is removed as a link, never followed.
+    fn remove_stale(dir: &Path, path: &Path) {
+        let Some(name) = path.file_name().map(|n| n.to_string_lossy().into_owned()) else {
+            return;
+        };
+        let prefix = format!(".{name}.tmp-");
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return;
+        };
+        for e in entries.flatten() {
+            let file = e.file_name().to_string_lossy().into_owned();
+            let Some(pid) = file.strip_prefix(&prefix) else {
+                continue;
+            };
+            let dead = !pid.is_empty()
+                && pid.bytes().all(|b| b.is_ascii_digit())
+                && !Path::new("/proc").join(pid).exists();
+            let is_dir = e.file_type().is_ok_and(|t| t.is_dir());
+            if dead && !is_dir {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
     }
 
     fn tmp_name(path: &Path) -> String {
@@ -275,6 +304,37 @@ mod tests {
         assert_eq!(text.lines().count(), 10_000);
         assert!(names(&tmp).is_empty());
         assert_eq!(names(p.parent().unwrap()), ["r.jsonl"]);
+    }
+
+    /// What a killed writer left beside the path is removed by the next
+    /// one; a running writer's file, another file's and a folder stay.
+    #[test]
+    fn an_atomic_file_clears_what_a_killed_writer_left() {
+        use std::io::Write;
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("r.jsonl");
+        // No process has PID 999999999 (Linux's limit is 4194304); PID 1
+        // always runs.
+        for stale in [
+            ".r.jsonl.tmp-999999999",
+            ".r.jsonl.tmp-1",
+            ".q.jsonl.tmp-999999999",
+        ] {
+            std::fs::write(d.path().join(stale), "half").unwrap();
+        }
+        std::fs::create_dir(d.path().join(".r.jsonl.tmp-999999998")).unwrap();
+        let mut f = AtomicFile::create(&p, None).unwrap();
+        f.write_all(b"whole\n").unwrap();
+        f.commit().unwrap();
+        assert_eq!(
+            names(d.path()),
+            [
+                ".q.jsonl.tmp-999999999",
+                ".r.jsonl.tmp-1",
+                ".r.jsonl.tmp-999999998",
+                "r.jsonl"
+            ]
+        );
     }
 
     /// A temporary folder on another file system (a tmpfs, where the
