@@ -139,10 +139,7 @@ impl AtomicFile {
     /// running left beside it (killed before its commit): `.NAME.tmp-PID`
     /// with no `/proc/PID`. A link is removed as a link, never followed.
     fn remove_stale(dir: &Path, path: &Path) {
-        let Some(name) = path.file_name().map(|n| n.to_string_lossy().into_owned()) else {
-            return;
-        };
-        let prefix = format!(".{name}.tmp-");
+        let prefix = Self::tmp_prefix(path);
         let Ok(entries) = std::fs::read_dir(dir) else {
             return;
         };
@@ -161,12 +158,18 @@ impl AtomicFile {
         }
     }
 
-    fn tmp_name(path: &Path) -> String {
+    /// `.NAME.tmp-`: what the temporary files of `path` start with.
+    fn tmp_prefix(path: &Path) -> String {
         let name = path
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
-        format!(".{name}.tmp-{}", std::process::id())
+        format!(".{name}.tmp-")
+    }
+
+    /// This process's temporary file name for `path`.
+    fn tmp_name(path: &Path) -> String {
+        format!("{}{}", Self::tmp_prefix(path), std::process::id())
     }
 
     /// Writes the rest to disk and renames the file over its path (through

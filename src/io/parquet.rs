@@ -97,6 +97,17 @@ pub fn writer_properties(schema_version: &str) -> WriterProperties {
         .build()
 }
 
+/// [`writer_properties`] with the schema version a table's schema carries
+/// in its metadata.
+pub fn properties_of(schema: &SchemaRef) -> WriterProperties {
+    let version = schema
+        .metadata()
+        .get(SCHEMA_VERSION_KEY)
+        .cloned()
+        .unwrap_or_default();
+    writer_properties(&version)
+}
+
 type FileWriter = ArrowWriter<HashingWriter<BufWriter<File>>>;
 
 /// Writes one table as shards of at most `episodes_per_shard` episodes into
@@ -150,16 +161,10 @@ impl ShardedWriter {
     fn open(&mut self) -> Result<(), IoError> {
         let path = self.dir.join(format!("part-{:05}.tmp", self.done.len()));
         let file = File::create(&path).map_err(|e| IoError::file(&path, e))?;
-        let version = self
-            .schema
-            .metadata()
-            .get(SCHEMA_VERSION_KEY)
-            .cloned()
-            .unwrap_or_default();
         let writer = ArrowWriter::try_new(
             HashingWriter::new(BufWriter::new(file)),
             Arc::clone(&self.schema),
-            Some(writer_properties(&version)),
+            Some(properties_of(&self.schema)),
         )
         .map_err(|e| IoError::parquet(&path, e))?;
         self.current = Some((writer, path, 0));

@@ -306,9 +306,9 @@ struct Batches<'a> {
     /// Rows scored `ok`, and the others by status (`no_layout` apart).
     ok: u64,
     skipped: BTreeMap<String, u64>,
-    /// The units whose floor plan has no usable layout, with their
-    /// rejection; reported at the end in the order of [`NavKey`].
-    no_layout: Vec<(NavKey, RejectedInput)>,
+    /// The units whose floor plan has no usable layout: rejected at the
+    /// end, in the order of [`NavKey`].
+    no_layout: Vec<NavKey>,
     /// `per_unit.parquet`, the same bytes as one write of every row.
     writer: OneGroupWriter,
 }
@@ -324,14 +324,8 @@ impl<'a> Batches<'a> {
         extra_cells: crate::nav::ExtraCells,
     ) -> Result<Self, IoError> {
         let schema = schema::per_unit();
-        let version = schema
-            .metadata()
-            .get(crate::io::parquet::SCHEMA_VERSION_KEY)
-            .cloned()
-            .unwrap_or_default();
-        let writer =
-            OneGroupWriter::try_new(schema, crate::io::parquet::writer_properties(&version))
-                .map_err(parquet_err)?;
+        let props = crate::io::parquet::properties_of(&schema);
+        let writer = OneGroupWriter::try_new(schema, props).map_err(parquet_err)?;
         Ok(Batches {
             cfg,
             cap,
@@ -414,16 +408,8 @@ impl<'a> Batches<'a> {
                     for job in &jobs[g..end] {
                         self.rows[job.row].status = "no_layout".into();
                         sets[self.set_of_row[job.row]].1.rejected += 1;
-                        let rejected = RejectedInput {
-                            path: format!("{}", cfg.layouts.display()),
-                            reason: "no_layout".into(),
-                            detail: format!(
-                                "no usable layout for {fp} in {}",
-                                cfg.layouts.display()
-                            ),
-                        };
                         self.no_layout
-                            .push(((fp.clone(), job.target, self.done + job.row), rejected));
+                            .push((fp.clone(), job.target, self.done + job.row));
                     }
                 }
             }
@@ -633,9 +619,11 @@ fn run_in_batches(
     // The units without a layout, in the order they were scored in had
     // every unit been sorted at once.
     let mut no_layout = std::mem::take(&mut batches.no_layout);
-    no_layout.sort_by(|a, b| a.0.cmp(&b.0));
-    for (_, r) in no_layout {
-        reject(&mut report, r.path, &r.reason, r.detail);
+    no_layout.sort();
+    let layouts = cfg.layouts.display();
+    for (fp, _, _) in no_layout {
+        let detail = format!("no usable layout for {fp} in {layouts}");
+        reject(&mut report, layouts.to_string(), "no_layout", detail);
     }
     let per_unit = batches.writer.into_inner().map_err(parquet_err)?;
 
