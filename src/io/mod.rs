@@ -138,7 +138,13 @@ impl AtomicFile {
     /// Removes the temporary files of `path` that a process no longer
     /// running left beside it (killed before its commit): `.NAME.tmp-PID`
     /// with no `/proc/PID`. A link is removed as a link, never followed.
+    /// Without a `/proc` (not Linux) no process can be told to be gone, so
+    /// nothing is removed.
     fn remove_stale(dir: &Path, path: &Path) {
+        let proc = Path::new("/proc");
+        if !proc.join("self").exists() {
+            return;
+        }
         let prefix = Self::tmp_prefix(path);
         let Ok(entries) = std::fs::read_dir(dir) else {
             return;
@@ -150,7 +156,7 @@ impl AtomicFile {
             };
             let dead = !pid.is_empty()
                 && pid.bytes().all(|b| b.is_ascii_digit())
-                && !Path::new("/proc").join(pid).exists();
+                && !proc.join(pid).exists();
             let is_dir = e.file_type().is_ok_and(|t| t.is_dir());
             if dead && !is_dir {
                 let _ = std::fs::remove_file(e.path());
