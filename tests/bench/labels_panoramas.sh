@@ -1,10 +1,12 @@
 #!/usr/bin/env bash
-# Benchmark: `labels --panoramas` memory against the number of episodes.
-# Labels the valid splits only, train only, then every episode, against
-# the same panorama table, and prints each run's time and peak RSS: the
-# merge walk holds one episode's views at a time, so the peak follows the
-# largest episode of the selection (train's are the largest), not the
-# number of episodes.
+# Benchmark: `labels --panoramas` memory against the number of episodes
+# and against their size. Labels the valid splits only, train only, every
+# episode, then two sets of 300 train episodes (the 300 with the most
+# navigation actions, and 300 drawn at random with a fixed seed, each as a
+# folder of links), against the same panorama table, and prints each
+# run's time and peak RSS: the merge walk holds one episode's views at a
+# time, so the peak follows the largest episodes of the selection (train's
+# are the largest), not the number of episodes.
 #
 #   tests/bench/labels_panoramas.sh DATA_ROOT LAYOUTS [PANORAMAS_DIR]
 #
@@ -30,4 +32,22 @@ measure() {  # name, labels arguments...
 measure valid-splits --splits valid_seen,valid_unseen
 measure train-only --splits train
 measure every-split
+# A folder of links to 300 train episodes: those with the most navigation
+# actions (the episodes with the most tokens), or a fixed random draw (the
+# same 300 every run).
+train=$(cd "$data/train" && pwd)
+subset() {  # folder; reads "COUNT DIR" lines
+  while read -r _ dir; do
+    mkdir -p "$1/train/$(basename "$(dirname "$dir")")"
+    ln -s "$dir" "$1/train/$(basename "$(dirname "$dir")")/"
+  done
+}
+files() {  # "NAVIGATION_ACTIONS DIR" per train episode, in path order
+  grep -rcE --include=traj_data.json '"action": "(MoveAhead|Rotate[A-Za-z]*|Look[A-Za-z]*)"' "$train" |
+    sed 's|^\(.*\)/traj_data.json:\([0-9]*\)$|\2 \1|' | sort -k2
+}
+files | sort -rn -k1,1 | sed -n 1,300p | subset "$tmp/largest"
+files | shuf -n 300 --random-source=<(yes 300) | subset "$tmp/drawn"
+data="$tmp/largest" measure train-largest
+data="$tmp/drawn" measure train-drawn
 rm -rf "$tmp"
