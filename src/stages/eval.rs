@@ -156,24 +156,63 @@ struct NavJob {
     goal_pred: Vec<Option<[f64; 2]>>,
 }
 
-/// A unit, its episode by number: (episode, repeat_idx, mode, subgoal_idx
-/// + 1 or 0). Checked units only, whose indices are the episode's.
-type UnitKey = (u32, u32, Mode, u32);
+/// The units a rollout file has given so far, to reject a repeat
+/// (`duplicate_unit`): a unit is its episode, `repeat_idx`, mode and
+/// `subgoal_idx`. A checked unit's indices are its episode's (an
+/// annotation, a subgoal), so each episode the file names gets one bit
+/// per unit it can have: annotations x (subgoals + 2), the two being
+/// teacher_forced and goal without a `subgoal_idx`. A set of keys took 16
+/// bytes and the table's overhead a unit (4.5 MB for the 145,107 units of
+/// every split's expert rollouts); the bits take a few words an episode.
+/// A teacher_forced or goal unit that also gives a `subgoal_idx` (which
+/// those modes do not read, but which tells the unit apart) is kept in a
+/// set of its own.
+#[derive(Default)]
+struct UnitsSeen {
+    /// task_id -> its episode's bits.
+    episodes: HashMap<String, Vec<u64>>,
+    /// (task_id, repeat_idx, mode, subgoal_idx) of the rare other units.
+    other: HashSet<(String, usize, Mode, usize)>,
+}
 
-/// The key of a checked unit, numbering its episode in `episodes` (first
-/// seen, first numbered): a file's keys take a few bytes a unit, its
-/// task_ids one string an episode.
-fn unit_key(episodes: &mut HashMap<String, u32>, r: &Rollout) -> UnitKey {
-    let e = match episodes.get(&r.task_id) {
-        Some(&e) => e,
-        None => {
-            let e = episodes.len() as u32;
-            episodes.insert(r.task_id.clone(), e);
-            e
+impl UnitsSeen {
+    /// Records the unit `r` (checked against `ep`); false when the file
+    /// gave it before.
+    fn insert(&mut self, ep: &crate::alfred::traj::Episode, r: &Rollout) -> bool {
+        let slots = ep.subgoals.len() + 2;
+        let slot = match (r.mode, r.subgoal_idx) {
+            (Mode::TeacherForced, None) => 0,
+            (Mode::Goal, None) => 1,
+            (Mode::Subgoal, Some(k)) if k < ep.subgoals.len() => 2 + k,
+            (mode, k) => {
+                let key = (
+                    r.task_id.clone(),
+                    r.repeat_idx,
+                    mode,
+                    k.unwrap_or(usize::MAX),
+                );
+                return self.other.insert(key);
+            }
+        };
+        let bit = r.repeat_idx * slots + slot;
+        let words = (ep.annotations.len() * slots)
+            .div_ceil(64)
+            .max(bit / 64 + 1);
+        let bits = match self.episodes.get_mut(&r.task_id) {
+            Some(b) => b,
+            None => self
+                .episodes
+                .entry(r.task_id.clone())
+                .or_insert_with(|| vec![0; words]),
+        };
+        if bits.len() <= bit / 64 {
+            bits.resize(bit / 64 + 1, 0);
         }
-    };
-    let sub = r.subgoal_idx.map_or(0, |k| k as u32 + 1);
-    (e, r.repeat_idx as u32, r.mode, sub)
+        let (word, mask) = (bit / 64, 1u64 << (bit % 64));
+        let fresh = bits[word] & mask == 0;
+        bits[word] |= mask;
+        fresh
+    }
 }
 
 /// A line of a rollout file, or why it was not read (`too_large`,
@@ -502,8 +541,7 @@ fn run_in_batches(
             }
             continue;
         }
-        let mut seen: HashSet<UnitKey> = HashSet::new();
-        let mut numbered: HashMap<String, u32> = HashMap::new();
+        let mut seen = UnitsSeen::default();
         for (i, line) in Lines::new(std::io::BufReader::new(f), cap).enumerate() {
             let line = line.map_err(|e| IoError::file(file, e))?;
             let place = format!("{}:{}", file.display(), i + 1);
@@ -557,7 +595,7 @@ fn run_in_batches(
                     continue;
                 }
             };
-            if !seen.insert(unit_key(&mut numbered, &r)) {
+            if !seen.insert(ep, &r) {
                 reject(
                     &mut report,
                     place,
@@ -696,6 +734,56 @@ pub fn per_unit_batch(rows: &[UnitScore]) -> Result<RecordBatch, IoError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_unit_is_seen_once_per_file_whatever_its_mode() {
+        use crate::alfred::traj::Annotation;
+        // 70 subgoals and three annotations: the bits span several words.
+        let mut ep = crate::scene::state::tests::episode(&[]);
+        ep.subgoals = vec![ep.subgoals[0].clone(); 70];
+        ep.annotations = vec![
+            Annotation {
+                high_descs: vec![],
+                task_desc: String::new(),
+            };
+            3
+        ];
+        let unit = |task: &str, repeat_idx, mode, subgoal_idx| Rollout {
+            task_id: task.into(),
+            repeat_idx,
+            mode,
+            subgoal_idx,
+            ..Rollout::default()
+        };
+        let mut units = vec![];
+        for task in ["t", "u"] {
+            for repeat_idx in 0..3 {
+                units.push(unit(task, repeat_idx, Mode::TeacherForced, None));
+                units.push(unit(task, repeat_idx, Mode::Goal, None));
+                // Modes that do not read `subgoal_idx` still tell a unit
+                // apart by it.
+                units.push(unit(task, repeat_idx, Mode::TeacherForced, Some(4)));
+                units.push(unit(task, repeat_idx, Mode::Goal, Some(69)));
+                for k in [0, 1, 63, 64, 69] {
+                    units.push(unit(task, repeat_idx, Mode::Subgoal, Some(k)));
+                }
+            }
+        }
+        let mut seen = UnitsSeen::default();
+        for r in &units {
+            assert!(seen.insert(&ep, r), "{r:?} is new");
+        }
+        for r in &units {
+            assert!(!seen.insert(&ep, r), "{r:?} was given before");
+        }
+        // The same keys as a set of every field would keep.
+        let keys: HashSet<_> = units
+            .iter()
+            .map(|r| (&r.task_id, r.repeat_idx, r.mode, r.subgoal_idx))
+            .collect();
+        assert_eq!(keys.len(), units.len());
+        assert_eq!(seen.other.len(), 12);
+    }
 
     fn lines(text: &[u8], cap: u64) -> Vec<Line> {
         Lines::new(text, cap).map(Result::unwrap).collect()
