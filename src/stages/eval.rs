@@ -195,20 +195,20 @@ impl UnitsSeen {
             }
         };
         let bit = r.repeat_idx * slots + slot;
-        let words = (ep.annotations.len() * slots)
-            .div_ceil(64)
-            .max(bit / 64 + 1);
+        let (word, mask) = (bit / 64, 1u64 << (bit % 64));
         let bits = match self.episodes.get_mut(&r.task_id) {
             Some(b) => b,
-            None => self
-                .episodes
-                .entry(r.task_id.clone())
-                .or_insert_with(|| vec![0; words]),
+            None => {
+                let words = (ep.annotations.len() * slots).div_ceil(64);
+                self.episodes
+                    .entry(r.task_id.clone())
+                    .or_insert_with(|| vec![0; words])
+            }
         };
-        if bits.len() <= bit / 64 {
-            bits.resize(bit / 64 + 1, 0);
+        // A checked unit's bit lies within its episode's; grown if not.
+        if bits.len() <= word {
+            bits.resize(word + 1, 0);
         }
-        let (word, mask) = (bit / 64, 1u64 << (bit % 64));
         let fresh = bits[word] & mask == 0;
         bits[word] |= mask;
         fresh
