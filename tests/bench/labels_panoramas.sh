@@ -42,12 +42,12 @@ subset() {  # folder; reads "COUNT DIR" lines
     ln -s "$dir" "$1/train/$(basename "$(dirname "$dir")")/"
   done
 }
-files() {  # "NAVIGATION_ACTIONS DIR" per train episode, in path order
-  grep -rcE --include=traj_data.json '"action": "(MoveAhead|Rotate[A-Za-z]*|Look[A-Za-z]*)"' "$train" |
-    sed 's|^\(.*\)/traj_data.json:\([0-9]*\)$|\2 \1|' | sort -k2
-}
-files | sort -rn -k1,1 | sed -n 1,300p | subset "$tmp/largest"
-files | shuf -n 300 --random-source=<(yes 300) | subset "$tmp/drawn"
+# "NAVIGATION_ACTIONS DIR" per train episode, in path order, read once.
+grep -rcE --include=traj_data.json '"action": "(MoveAhead|Rotate[A-Za-z]*|Look[A-Za-z]*)"' "$train" |
+  sed 's|^\(.*\)/traj_data.json:\([0-9]*\)$|\2 \1|' | sort -k2 > "$tmp/navigation"
+sort -rn -k1,1 "$tmp/navigation" | sed -n 1,300p | subset "$tmp/largest"
+# Through a pipe, as before: from a named file shuf draws another 300.
+cat "$tmp/navigation" | shuf -n 300 --random-source=<(yes 300) | subset "$tmp/drawn"
 data="$tmp/largest" measure train-largest
 data="$tmp/drawn" measure train-drawn
 rm -rf "$tmp"
