@@ -15,7 +15,7 @@
 
 use std::sync::Arc;
 
-use arrow::array::{Array, ArrayRef, RecordBatch};
+use arrow::array::{make_array, Array, ArrayRef, MutableArrayData, RecordBatch};
 use arrow::datatypes::SchemaRef;
 use parquet::arrow::arrow_writer::{compute_leaves, ArrowColumnWriter, ArrowRowGroupWriterFactory};
 use parquet::arrow::{add_encoded_arrow_schema_to_metadata, ArrowSchemaConverter};
@@ -48,7 +48,12 @@ impl Feed {
         }
         self.pending_rows = all.len() - at;
         if self.pending_rows > 0 {
-            self.pending.push(all.slice(at, self.pending_rows));
+            // A copy of the rest, so the concatenated rows are freed now
+            // (a slice would keep all of them until the next run).
+            let data = all.to_data();
+            let mut rest = MutableArrayData::new(vec![&data], false, self.pending_rows);
+            rest.extend(0, at, all.len());
+            self.pending.push(make_array(rest.freeze()));
         }
         Ok(())
     }
@@ -70,10 +75,12 @@ impl Feed {
     }
 }
 
-/// One column: its two feeds and how many of its rows were null.
+/// One column: its two feeds and how many of its rows were null. A column
+/// that is not nullable is always written as mixed (it has no definition
+/// levels to be uniform in), so it has no uniform feed.
 struct Column {
     mixed: Feed,
-    uniform: Feed,
+    uniform: Option<Feed>,
     nulls: usize,
 }
 
@@ -116,9 +123,10 @@ impl OneGroupWriter {
             .into_iter()
             .zip(factory.create_column_writers(0)?)
             .zip(limits)
-            .map(|((m, u), limit)| Column {
+            .zip(schema.fields())
+            .map(|(((m, u), limit), field)| Column {
                 mixed: feed(m, write_batch),
-                uniform: feed(u, limit),
+                uniform: field.is_nullable().then(|| feed(u, limit)),
                 nulls: 0,
             })
             .collect();
@@ -146,7 +154,14 @@ impl OneGroupWriter {
         {
             c.nulls += a.logical_null_count();
             c.mixed.push(field, Arc::clone(a))?;
-            c.uniform.push(field, Arc::clone(a))?;
+            if c.nulls > 0 && c.nulls < self.rows {
+                // Both nulls and values: the column can no longer be of
+                // one kind, so its uniform chunk is dropped now.
+                c.uniform = None;
+            }
+            if let Some(u) = &mut c.uniform {
+                u.push(field, Arc::clone(a))?;
+            }
         }
         Ok(())
     }
@@ -158,11 +173,9 @@ impl OneGroupWriter {
             for (c, field) in self.columns.into_iter().zip(self.schema.fields()) {
                 // One kind: a nullable column with no null (written without
                 // a null buffer) or with nothing but nulls.
-                let uniform = field.is_nullable() && (c.nulls == 0 || c.nulls == self.rows);
-                let writer = if uniform {
-                    c.uniform.finish(field)?
-                } else {
-                    c.mixed.finish(field)?
+                let writer = match c.uniform {
+                    Some(u) if c.nulls == 0 || c.nulls == self.rows => u.finish(field)?,
+                    _ => c.mixed.finish(field)?,
                 };
                 writer.close()?.append_to_row_group(&mut group)?;
             }

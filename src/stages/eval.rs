@@ -320,8 +320,10 @@ fn leaderboard_of(
     Ok(lb)
 }
 
-/// How many unit rows are scored and written at a time.
-const BATCH_ROWS: usize = 8 * 1024;
+/// How many unit rows are scored and written at a time. Scoring is as
+/// fast at 2,048 as at 8,192 (the distance fields a batch shares are few),
+/// and the batch and its columns are a quarter of the memory.
+const BATCH_ROWS: usize = 2 * 1024;
 
 /// What a rejected unit's navigation is sorted by: (floor plan, target,
 /// row), the order the units are scored in.
