@@ -52,7 +52,7 @@ impl Feed {
             // (a slice would keep all of them until the next run).
             let data = all.to_data();
             let mut rest = MutableArrayData::new(vec![&data], false, self.pending_rows);
-            rest.extend(0, at, all.len());
+            rest.try_extend(0, at, all.len())?;
             self.pending.push(make_array(rest.freeze()));
         }
         Ok(())
