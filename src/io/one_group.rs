@@ -7,11 +7,14 @@
 //! `write_batch_size` rows, and a page is only ever cut between runs. A
 //! file written in batches would cut its pages where the batches put
 //! those runs, not where one write of the whole table would. So every
-//! column is fed to two column writers, one as if the whole column were
-//! of one kind and one as if it were mixed, each in runs counted from the
-//! first row; when the table ends, each column keeps the chunk whose
-//! feeding matches what the whole column turned out to be. Both hold only
-//! encoded pages, and at most a run of rows each is pending.
+//! nullable column is fed to two column writers, one as if the whole
+//! column were of one kind and one as if it were mixed, each in runs
+//! counted from the first row; when the table ends, each column keeps the
+//! chunk whose feeding matches what the whole column turned out to be.
+//! The one-kind writer is dropped as soon as the column holds both nulls
+//! and values, and a required column (no null buffer to be of one kind
+//! with) only ever has the mixed one. The writers hold only encoded pages,
+//! and at most a run of rows each is pending.
 
 use std::sync::Arc;
 
