@@ -17,8 +17,9 @@ use crate::replay::replay;
 /// Where every episode with a plan in the data tree is, by task id, and
 /// the cells the experts stand on per floor plan.
 pub struct EpisodeIndex {
-    /// task_id -> its file (the first of a task_id wins).
-    pub episodes: HashMap<String, EpisodeRef>,
+    /// task_id -> its number (in the order the tree lists them) and its
+    /// file (the first of a task_id wins).
+    pub episodes: HashMap<String, (usize, EpisodeRef)>,
     /// floor plan -> cells stood on by any expert.
     pub expert_cells: HashMap<String, HashSet<(i32, i32)>>,
     cap: u64,
@@ -46,11 +47,26 @@ impl EpisodeIndex {
         self.episodes.contains_key(task_id)
     }
 
+    /// The episodes indexed.
+    pub fn len(&self) -> usize {
+        self.episodes.len()
+    }
+
+    /// Whether no episode was indexed.
+    pub fn is_empty(&self) -> bool {
+        self.episodes.is_empty()
+    }
+
+    /// The number of a task id's episode, `0..len()`.
+    pub fn number(&self, task_id: &str) -> Option<usize> {
+        self.episodes.get(task_id).map(|(n, _)| *n)
+    }
+
     /// The split and the episode of a task id (`None` when the tree has
     /// none), read again from its file; an error when the file no longer
     /// holds it.
     pub fn episode(&mut self, task_id: &str) -> Option<Result<(String, Arc<Episode>), Changed>> {
-        let r = self.episodes.get(task_id)?;
+        let (_, r) = self.episodes.get(task_id)?;
         if let Some((_, ep)) = self.recent.iter().find(|(id, _)| id == task_id) {
             return Some(Ok((r.split.clone(), Arc::clone(ep))));
         }
@@ -105,7 +121,8 @@ pub fn index_episodes(
             at += 1;
             if let Some((task_id, floor_plan, cells)) = item {
                 expert_cells.entry(floor_plan).or_default().extend(cells);
-                episodes.entry(task_id).or_insert_with(|| r.clone());
+                let n = episodes.len();
+                episodes.entry(task_id).or_insert_with(|| (n, r.clone()));
             }
             Ok(())
         },

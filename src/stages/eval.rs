@@ -167,18 +167,30 @@ struct NavJob {
 /// A teacher_forced or goal unit that also gives a `subgoal_idx` (which
 /// those modes do not read, but which tells the unit apart) is kept in a
 /// set of its own.
-#[derive(Default)]
 struct UnitsSeen {
-    /// task_id -> its episode's bits.
-    episodes: HashMap<String, Vec<u64>>,
+    /// Per indexed episode (its number in the index), the bits of an
+    /// episode whose units fit in one word (nearly all: three annotations
+    /// of up to nineteen subgoals).
+    small: Vec<u64>,
+    /// The bits of an episode with more units, by its number.
+    large: HashMap<usize, Vec<u64>>,
     /// (task_id, repeat_idx, mode, subgoal_idx) of the rare other units.
     other: HashSet<(String, usize, Mode, usize)>,
 }
 
 impl UnitsSeen {
-    /// Records the unit `r` (checked against `ep`); false when the file
-    /// gave it before.
-    fn insert(&mut self, ep: &crate::alfred::traj::Episode, r: &Rollout) -> bool {
+    /// Room for the units of `episodes` indexed episodes: a word each.
+    fn new(episodes: usize) -> Self {
+        UnitsSeen {
+            small: vec![0; episodes],
+            large: HashMap::new(),
+            other: HashSet::new(),
+        }
+    }
+
+    /// Records the unit `r` (checked against `ep`, the index's episode
+    /// `number`); false when the file gave it before.
+    fn insert(&mut self, number: usize, ep: &crate::alfred::traj::Episode, r: &Rollout) -> bool {
         let slots = ep.subgoals.len() + 2;
         let slot = match (r.mode, r.subgoal_idx) {
             (Mode::TeacherForced, None) => 0,
@@ -195,16 +207,21 @@ impl UnitsSeen {
             }
         };
         let bit = r.repeat_idx * slots + slot;
-        let (word, mask) = (bit / 64, 1u64 << (bit % 64));
-        let bits = match self.episodes.get_mut(&r.task_id) {
-            Some(b) => b,
-            None => {
-                let words = (ep.annotations.len() * slots).div_ceil(64);
-                self.episodes
-                    .entry(r.task_id.clone())
-                    .or_insert_with(|| vec![0; words])
+        let units = ep.annotations.len() * slots;
+        // An episode's bits are in one place: its word when all its units
+        // fit, else its words in `large`.
+        if units <= 64 && bit < 64 {
+            if let Some(w) = self.small.get_mut(number) {
+                let fresh = *w & (1u64 << bit) == 0;
+                *w |= 1u64 << bit;
+                return fresh;
             }
-        };
+        }
+        let (word, mask) = (bit / 64, 1u64 << (bit % 64));
+        let bits = self
+            .large
+            .entry(number)
+            .or_insert_with(|| vec![0; units.div_ceil(64)]);
         // A checked unit's bit lies within its episode's; grown if not.
         if bits.len() <= word {
             bits.resize(word + 1, 0);
@@ -543,7 +560,7 @@ fn run_in_batches(
             }
             continue;
         }
-        let mut seen = UnitsSeen::default();
+        let mut seen = UnitsSeen::new(index.len());
         for (i, line) in Lines::new(std::io::BufReader::new(f), cap).enumerate() {
             let line = line.map_err(|e| IoError::file(file, e))?;
             let place = format!("{}:{}", file.display(), i + 1);
@@ -597,7 +614,8 @@ fn run_in_batches(
                     continue;
                 }
             };
-            if !seen.insert(ep, &r) {
+            let number = index.number(&r.task_id).unwrap_or(usize::MAX);
+            if !seen.insert(number, ep, &r) {
                 reject(
                     &mut report,
                     place,
@@ -740,16 +758,20 @@ mod tests {
     #[test]
     fn a_unit_is_seen_once_per_file_whatever_its_mode() {
         use crate::alfred::traj::Annotation;
-        // 70 subgoals and three annotations: the bits span several words.
-        let mut ep = crate::scene::state::tests::episode(&[]);
-        ep.subgoals = vec![ep.subgoals[0].clone(); 70];
-        ep.annotations = vec![
-            Annotation {
-                high_descs: vec![],
-                task_desc: String::new(),
-            };
-            3
-        ];
+        // Three annotations of 70 subgoals (the bits span several words)
+        // and of 3 subgoals (one word: 15 bits).
+        let episode = |subgoals: usize| {
+            let mut ep = crate::scene::state::tests::episode(&[]);
+            ep.subgoals = vec![ep.subgoals[0].clone(); subgoals];
+            ep.annotations = vec![
+                Annotation {
+                    high_descs: vec![],
+                    task_desc: String::new(),
+                };
+                3
+            ];
+            ep
+        };
         let unit = |task: &str, repeat_idx, mode, subgoal_idx| Rollout {
             task_id: task.into(),
             repeat_idx,
@@ -757,34 +779,45 @@ mod tests {
             subgoal_idx,
             ..Rollout::default()
         };
-        let mut units = vec![];
-        for task in ["t", "u"] {
-            for repeat_idx in 0..3 {
-                units.push(unit(task, repeat_idx, Mode::TeacherForced, None));
-                units.push(unit(task, repeat_idx, Mode::Goal, None));
-                // Modes that do not read `subgoal_idx` still tell a unit
-                // apart by it.
-                units.push(unit(task, repeat_idx, Mode::TeacherForced, Some(4)));
-                units.push(unit(task, repeat_idx, Mode::Goal, Some(69)));
-                for k in [0, 1, 63, 64, 69] {
-                    units.push(unit(task, repeat_idx, Mode::Subgoal, Some(k)));
+        for subgoals in [70, 3] {
+            let ep = episode(subgoals);
+            let mut units = vec![];
+            for task in ["t", "u"] {
+                for repeat_idx in 0..3 {
+                    units.push(unit(task, repeat_idx, Mode::TeacherForced, None));
+                    units.push(unit(task, repeat_idx, Mode::Goal, None));
+                    // Modes that do not read `subgoal_idx` still tell a unit
+                    // apart by it.
+                    units.push(unit(task, repeat_idx, Mode::TeacherForced, Some(4)));
+                    units.push(unit(task, repeat_idx, Mode::Goal, Some(69)));
+                    for k in [0, 1, 2, 63, 64, 69] {
+                        if k < subgoals {
+                            units.push(unit(task, repeat_idx, Mode::Subgoal, Some(k)));
+                        }
+                    }
                 }
             }
+            let number = |r: &Rollout| usize::from(r.task_id == "u");
+            let mut seen = UnitsSeen::new(2);
+            for r in &units {
+                assert!(seen.insert(number(r), &ep, r), "{r:?} is new");
+            }
+            for r in &units {
+                assert!(!seen.insert(number(r), &ep, r), "{r:?} was given before");
+            }
+            // The same keys as a set of every field would keep.
+            let keys: HashSet<_> = units
+                .iter()
+                .map(|r| (&r.task_id, r.repeat_idx, r.mode, r.subgoal_idx))
+                .collect();
+            assert_eq!(keys.len(), units.len());
+            assert_eq!(seen.other.len(), 12);
+            // Each episode's bits in one place.
+            assert_eq!(seen.large.len(), if subgoals == 70 { 2 } else { 0 });
+            if subgoals == 3 {
+                assert_eq!(seen.small.iter().map(|w| w.count_ones()).sum::<u32>(), 30);
+            }
         }
-        let mut seen = UnitsSeen::default();
-        for r in &units {
-            assert!(seen.insert(&ep, r), "{r:?} is new");
-        }
-        for r in &units {
-            assert!(!seen.insert(&ep, r), "{r:?} was given before");
-        }
-        // The same keys as a set of every field would keep.
-        let keys: HashSet<_> = units
-            .iter()
-            .map(|r| (&r.task_id, r.repeat_idx, r.mode, r.subgoal_idx))
-            .collect();
-        assert_eq!(keys.len(), units.len());
-        assert_eq!(seen.other.len(), 12);
     }
 
     fn lines(text: &[u8], cap: u64) -> Vec<Line> {
