@@ -131,6 +131,13 @@ pub fn present_splits(root: &Path) -> Result<Vec<String>, SourceError> {
     Ok(splits)
 }
 
+/// `path` at its own length: a joined path's buffer doubles as it grows,
+/// and the list holds one per episode.
+fn exact(mut path: PathBuf) -> PathBuf {
+    path.shrink_to_fit();
+    path
+}
+
 /// Whether `path` names anything, a dangling symlink included.
 fn exists_at_all(path: &Path) -> bool {
     std::fs::symlink_metadata(path).is_ok()
@@ -195,7 +202,7 @@ pub fn list_episodes(
                 refs.push(EpisodeRef {
                     split: split.clone(),
                     trial: name,
-                    path: direct,
+                    path: exact(direct),
                 });
                 continue;
             }
@@ -203,7 +210,7 @@ pub fn list_episodes(
                 refs.push(EpisodeRef {
                     split: split.clone(),
                     trial,
-                    path: tdir.join("traj_data.json"),
+                    path: exact(tdir.join("traj_data.json")),
                 });
             }
         }

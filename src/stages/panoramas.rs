@@ -430,7 +430,14 @@ pub fn run(cfg: &PanoramasConfig, ctx: &StageCtx) -> Result<PanoramasSummary, St
     // the writer stays small however long the episodes are.
     episodes.batch_per_job = 4;
     let all = episodes.list()?;
-    let names = frames_names(&all);
+    // The MCAPs' names, only when MCAPs are written or an earlier run's
+    // are there to replace (a name per episode of the whole list).
+    let names = if cfg.frames_mcap || crate::io::outdir::owns_table(&cfg.out, "frames") {
+        frames_names(&all)
+    } else {
+        HashMap::new()
+    };
+    let name_of = |r: &EpisodeRef| names.get(r.path.as_path()).map_or("", String::as_str);
     std::fs::create_dir_all(&cfg.out).map_err(|e| IoError::file(&cfg.out, e))?;
     let staging = Staging::new(&cfg.out, &shard::stage_dir("panoramas", ctx.shard))?;
     let mut writer = ShardedWriter::new(
@@ -453,16 +460,7 @@ pub fn run(cfg: &PanoramasConfig, ctx: &StageCtx) -> Result<PanoramasSummary, St
         &all,
         ctx,
         &mut report,
-        |r| {
-            work(
-                r,
-                &names[r.path.as_path()],
-                cfg,
-                &tools,
-                &plans,
-                frames_root,
-            )
-        },
+        |r| work(r, name_of(r), cfg, &tools, &plans, frames_root),
         |c, report| {
             if let Some((batch, n, f)) = c.work.transpose()?.flatten() {
                 writer.write_episode(&c.episode.split, &batch)?;
@@ -491,7 +489,8 @@ pub fn run(cfg: &PanoramasConfig, ctx: &StageCtx) -> Result<PanoramasSummary, St
             // episode is now rejected); the other shards' stay.
             let mine: HashSet<String> = mine
                 .iter()
-                .map(|r| names[r.path.as_path()]["frames/".len()..].to_string())
+                .filter_map(|r| name_of(r).get("frames/".len()..))
+                .map(str::to_string)
                 .collect();
             staging.commit_merge(tables, &|table, f| {
                 if table == "frames" {
