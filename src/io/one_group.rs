@@ -80,7 +80,8 @@ impl Feed {
 
 /// One column: its two feeds and how many of its rows were null. A column
 /// that is not nullable is always written as mixed (it has no definition
-/// levels to be uniform in), so it has no uniform feed.
+/// levels to be uniform in), so it has no uniform feed; a nullable one
+/// loses its uniform feed once it holds both nulls and values.
 struct Column {
     mixed: Feed,
     uniform: Option<Feed>,

@@ -159,12 +159,13 @@ struct NavJob {
 /// The units a rollout file has given so far, to reject a repeat
 /// (`duplicate_unit`): a unit is its episode, `repeat_idx`, mode and
 /// `subgoal_idx`. A checked unit's indices are its episode's (an
-/// annotation, a subgoal), so each episode the file names gets one bit
-/// per unit it can have: annotations x (subgoals + 2), the two being
-/// teacher_forced and goal without a `subgoal_idx`. A set of keys took 16
-/// bytes and the table's overhead a unit (4.5 MB for the 145,107 units of
-/// every split's expert rollouts); the bits take a few words an episode.
-/// A teacher_forced or goal unit that also gives a `subgoal_idx` (which
+/// annotation, a subgoal), so each episode gets one bit per unit it can
+/// have: annotations x (subgoals + 2), the two being teacher_forced and
+/// goal without a `subgoal_idx`. A set of keys took 16 bytes and the
+/// table's overhead a unit (4.5 MB for the 145,107 units of every split's
+/// expert rollouts); the bits take one word per episode of the index (62
+/// kB for the release), and a map entry for the rare episode with more
+/// than 64 units. A teacher_forced or goal unit that also gives a `subgoal_idx` (which
 /// those modes do not read, but which tells the unit apart) is kept in a
 /// set of its own.
 struct UnitsSeen {
