@@ -28,6 +28,10 @@ pub struct EpisodeIndex {
     recent: VecDeque<(String, Arc<Episode>)>,
 }
 
+/// What [`EpisodeIndex::episode`] finds: the split, the episode and its
+/// number in the index.
+pub type Found = (String, Arc<Episode>, usize);
+
 /// Episodes [`EpisodeIndex::episode`] keeps at hand.
 const RECENT: usize = 16;
 
@@ -57,18 +61,13 @@ impl EpisodeIndex {
         self.episodes.is_empty()
     }
 
-    /// The number of a task id's episode, `0..len()`.
-    pub fn number(&self, task_id: &str) -> Option<usize> {
-        self.episodes.get(task_id).map(|(n, _)| *n)
-    }
-
-    /// The split and the episode of a task id (`None` when the tree has
-    /// none), read again from its file; an error when the file no longer
-    /// holds it.
-    pub fn episode(&mut self, task_id: &str) -> Option<Result<(String, Arc<Episode>), Changed>> {
-        let (_, r) = self.episodes.get(task_id)?;
+    /// The split, the episode and the episode's number (`0..len()`) of a
+    /// task id (`None` when the tree has none), read again from its file;
+    /// an error when the file no longer holds it.
+    pub fn episode(&mut self, task_id: &str) -> Option<Result<Found, Changed>> {
+        let (n, r) = self.episodes.get(task_id)?;
         if let Some((_, ep)) = self.recent.iter().find(|(id, _)| id == task_id) {
-            return Some(Ok((r.split.clone(), Arc::clone(ep))));
+            return Some(Ok((r.split.clone(), Arc::clone(ep), *n)));
         }
         let changed = |detail: String| Changed {
             path: r.path.clone(),
@@ -87,7 +86,7 @@ impl EpisodeIndex {
         }
         self.recent
             .push_back((task_id.to_string(), Arc::clone(&ep)));
-        Some(Ok((r.split.clone(), ep)))
+        Some(Ok((r.split.clone(), ep, *n)))
     }
 }
 

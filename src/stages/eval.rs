@@ -584,7 +584,7 @@ fn run_in_batches(
                     continue;
                 }
             };
-            let (split, ep) = match index.episode(&r.task_id) {
+            let (split, ep, number) = match index.episode(&r.task_id) {
                 Some(Ok(found)) => found,
                 Some(Err(e)) => {
                     reject(&mut report, place, "unknown_episode", e.to_string());
@@ -615,7 +615,6 @@ fn run_in_batches(
                     continue;
                 }
             };
-            let number = index.number(&r.task_id).unwrap_or(usize::MAX);
             if !seen.insert(number, ep, &r) {
                 reject(
                     &mut report,
