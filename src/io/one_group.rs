@@ -175,11 +175,12 @@ impl OneGroupWriter {
         if self.rows > 0 {
             let mut group = self.file.next_row_group()?;
             for (c, field) in self.columns.into_iter().zip(self.schema.fields()) {
-                // One kind: a nullable column with no null (written without
-                // a null buffer) or with nothing but nulls.
+                // A uniform feed left is a nullable column of one kind: no
+                // null (written without a null buffer) or nothing but nulls
+                // (`write` drops it at the first mix).
                 let writer = match c.uniform {
-                    Some(u) if c.nulls == 0 || c.nulls == self.rows => u.finish(field)?,
-                    _ => c.mixed.finish(field)?,
+                    Some(u) => u.finish(field)?,
+                    None => c.mixed.finish(field)?,
                 };
                 writer.close()?.append_to_row_group(&mut group)?;
             }
