@@ -430,9 +430,12 @@ pub fn run(cfg: &PanoramasConfig, ctx: &StageCtx) -> Result<PanoramasSummary, St
     // the writer stays small however long the episodes are.
     episodes.batch_per_job = 4;
     let all = episodes.list()?;
+    // Without --frames mcap, the MCAPs an earlier run wrote are removed
+    // (they would no longer match the table); a user's frames/ is left.
+    let stale_frames = !cfg.frames_mcap && crate::io::outdir::owns_table(&cfg.out, "frames");
     // The MCAPs' names, only when MCAPs are written or an earlier run's
     // are there to replace (a name per episode of the whole list).
-    let names = if cfg.frames_mcap || crate::io::outdir::owns_table(&cfg.out, "frames") {
+    let names = if cfg.frames_mcap || stale_frames {
         frames_names(&all)
     } else {
         HashMap::new()
@@ -472,9 +475,6 @@ pub fn run(cfg: &PanoramasConfig, ctx: &StageCtx) -> Result<PanoramasSummary, St
         },
     )?;
     let mut outputs = writer.finish()?;
-    // Without --frames mcap, the MCAPs an earlier run wrote are removed
-    // (they would no longer match the table); a user's frames/ is left.
-    let stale_frames = !cfg.frames_mcap && crate::io::outdir::owns_table(&cfg.out, "frames");
     let tables: &[&str] = if cfg.frames_mcap || stale_frames {
         std::fs::create_dir_all(staging.table_dir("frames"))
             .map_err(|e| IoError::file(&cfg.out, e))?;
