@@ -1,25 +1,32 @@
 //! A one-row-group Parquet file written a batch at a time, with the same
-//! bytes as one `ArrowWriter::write` of every row at once.
+//! bytes as one `ArrowWriter::write` of every row at once, in memory that
+//! does not grow with the rows.
+//!
+//! A column chunk is contiguous in the file, so a writer fed whole rows
+//! holds every column's writer (its page being filled, its dictionary, its
+//! finished pages) until the last row. This one writes each batch's
+//! columns as they come to unnamed files of their own (Arrow IPC, beside
+//! the output), and at the end encodes the columns one after the other,
+//! each read back a batch at a time: one column writer is alive at a time.
 //!
 //! The writer's pages depend on how rows are handed to it: a column that
 //! is all valid (no null buffer) or all null in a write is encoded in runs
 //! of `data_page_row_count_limit` rows, any other column in runs of
-//! `write_batch_size` rows, and a page is only ever cut between runs. A
-//! file written in batches would cut its pages where the batches put
-//! those runs, not where one write of the whole table would. So every
-//! nullable column is fed to two column writers, one as if the whole
-//! column were of one kind and one as if it were mixed, each in runs
-//! counted from the first row; when the table ends, each column keeps the
-//! chunk whose feeding matches what the whole column turned out to be.
-//! The one-kind writer is dropped as soon as the column holds both nulls
-//! and values, and a required column (no null buffer to be of one kind
-//! with) only ever has the mixed one. The writers hold only encoded pages,
-//! and at most a run of rows each is pending.
+//! `write_batch_size` rows, and a page is only ever cut between runs. So a
+//! column is fed to its writer in the runs one write of the whole table
+//! would make, counted from the first row: a nullable column with no null,
+//! or nothing but nulls, in runs of the page's row limit, any other in runs
+//! of the write batch size. At most a run of rows is pending.
 
+use std::fs::File;
+use std::io::{BufReader, BufWriter, Seek, SeekFrom};
+use std::path::Path;
 use std::sync::Arc;
 
 use arrow::array::{make_array, Array, ArrayRef, MutableArrayData, RecordBatch};
-use arrow::datatypes::SchemaRef;
+use arrow::datatypes::{FieldRef, Schema, SchemaRef};
+use arrow::ipc::reader::StreamReader;
+use arrow::ipc::writer::StreamWriter;
 use parquet::arrow::arrow_writer::{compute_leaves, ArrowColumnWriter, ArrowRowGroupWriterFactory};
 use parquet::arrow::{add_encoded_arrow_schema_to_metadata, ArrowSchemaConverter};
 use parquet::errors::{ParquetError, Result};
@@ -78,13 +85,11 @@ impl Feed {
     }
 }
 
-/// One column: its two feeds and how many of its rows were null. A column
-/// that is not nullable is always written as mixed (it has no definition
-/// levels to be uniform in), so it has no uniform feed; a nullable one
-/// loses its uniform feed once it holds both nulls and values.
-struct Column {
-    mixed: Feed,
-    uniform: Option<Feed>,
+/// One column's rows so far, in an unnamed file, and how many were null.
+struct Spilled {
+    field: FieldRef,
+    schema: SchemaRef,
+    file: StreamWriter<BufWriter<File>>,
     nulls: usize,
 }
 
@@ -92,15 +97,27 @@ struct Column {
 /// batches of a flat schema (no nested columns).
 pub struct OneGroupWriter {
     file: SerializedFileWriter<Vec<u8>>,
+    factory: ArrowRowGroupWriterFactory,
     schema: SchemaRef,
-    columns: Vec<Column>,
+    columns: Vec<Spilled>,
+    /// Runs of a mixed column and of a column of one kind, per column.
+    runs: Vec<(usize, usize)>,
     rows: usize,
+}
+
+fn spill_error(dir: &Path, e: impl std::fmt::Display) -> ParquetError {
+    ParquetError::General(format!("spill file in {}: {e}", dir.display()))
 }
 
 impl OneGroupWriter {
     /// A writer of `schema` with `props`, as `ArrowWriter::try_new` would
-    /// make it.
-    pub fn try_new(schema: SchemaRef, mut props: WriterProperties) -> Result<Self> {
+    /// make it; the columns wait in unnamed files in `spill_dir` (which
+    /// must exist).
+    pub fn try_new(
+        schema: SchemaRef,
+        mut props: WriterProperties,
+        spill_dir: &Path,
+    ) -> Result<Self> {
         let descr = ArrowSchemaConverter::new()
             .with_coerce_types(props.coerce_types())
             .convert(&schema)?;
@@ -111,33 +128,34 @@ impl OneGroupWriter {
         }
         add_encoded_arrow_schema_to_metadata(&schema, &mut props);
         let write_batch = props.write_batch_size();
-        let limits: Vec<usize> = (0..descr.num_columns())
-            .map(|i| props.column_data_page_row_count_limit(descr.column(i).path()))
+        let runs = (0..descr.num_columns())
+            .map(|i| {
+                let limit = props.column_data_page_row_count_limit(descr.column(i).path());
+                (write_batch, limit)
+            })
             .collect();
         let file = SerializedFileWriter::new(Vec::new(), descr.root_schema_ptr(), Arc::new(props))?;
         let factory = ArrowRowGroupWriterFactory::try_new(&file, Arc::clone(&schema))?;
-        let feed = |writer, run| Feed {
-            writer,
-            run,
-            pending: Vec::new(),
-            pending_rows: 0,
-        };
-        let columns = factory
-            .create_column_writers(0)?
-            .into_iter()
-            .zip(factory.create_column_writers(0)?)
-            .zip(limits)
-            .zip(schema.fields())
-            .map(|(((m, u), limit), field)| Column {
-                mixed: feed(m, write_batch),
-                uniform: field.is_nullable().then(|| feed(u, limit)),
-                nulls: 0,
+        let columns = schema
+            .fields()
+            .iter()
+            .map(|field| {
+                let one = Arc::new(Schema::new(vec![Arc::clone(field)]));
+                let f = tempfile::tempfile_in(spill_dir).map_err(|e| spill_error(spill_dir, e))?;
+                Ok(Spilled {
+                    field: Arc::clone(field),
+                    file: StreamWriter::try_new(BufWriter::new(f), &one)?,
+                    schema: one,
+                    nulls: 0,
+                })
             })
-            .collect();
+            .collect::<Result<Vec<_>>>()?;
         Ok(OneGroupWriter {
             file,
+            factory,
             schema,
             columns,
+            runs,
             rows: 0,
         })
     }
@@ -150,22 +168,10 @@ impl OneGroupWriter {
             ));
         }
         self.rows += batch.num_rows();
-        for ((c, field), a) in self
-            .columns
-            .iter_mut()
-            .zip(self.schema.fields())
-            .zip(batch.columns())
-        {
+        for (c, a) in self.columns.iter_mut().zip(batch.columns()) {
             c.nulls += a.logical_null_count();
-            c.mixed.push(field, Arc::clone(a))?;
-            if c.nulls > 0 && c.nulls < self.rows {
-                // Both nulls and values: the column can no longer be of
-                // one kind, so its uniform chunk is dropped now.
-                c.uniform = None;
-            }
-            if let Some(u) = &mut c.uniform {
-                u.push(field, Arc::clone(a))?;
-            }
+            let one = RecordBatch::try_new(Arc::clone(&c.schema), vec![Arc::clone(a)])?;
+            c.file.write(&one)?;
         }
         Ok(())
     }
@@ -174,15 +180,34 @@ impl OneGroupWriter {
     pub fn into_inner(mut self) -> Result<Vec<u8>> {
         if self.rows > 0 {
             let mut group = self.file.next_row_group()?;
-            for (c, field) in self.columns.into_iter().zip(self.schema.fields()) {
-                // A uniform feed left is a nullable column of one kind: no
-                // null (written without a null buffer) or nothing but nulls
-                // (`write` drops it at the first mix).
-                let writer = match c.uniform {
-                    Some(u) => u.finish(field)?,
-                    None => c.mixed.finish(field)?,
+            let writers = self.factory.create_column_writers(0)?;
+            for ((c, writer), (mixed_run, uniform_run)) in
+                self.columns.into_iter().zip(writers).zip(self.runs)
+            {
+                // A nullable column with no null (written without a null
+                // buffer) or nothing but nulls is of one kind; any other
+                // (a required one has no null buffer to be uniform in) is
+                // mixed.
+                let uniform = c.field.is_nullable() && (c.nulls == 0 || c.nulls == self.rows);
+                let mut feed = Feed {
+                    writer,
+                    run: if uniform { uniform_run } else { mixed_run },
+                    pending: Vec::new(),
+                    pending_rows: 0,
                 };
-                writer.close()?.append_to_row_group(&mut group)?;
+                let mut file = c
+                    .file
+                    .into_inner()?
+                    .into_inner()
+                    .map_err(|e| ParquetError::General(format!("spill file: {}", e.error())))?;
+                file.seek(SeekFrom::Start(0))
+                    .map_err(|e| ParquetError::General(format!("spill file: {e}")))?;
+                for batch in StreamReader::try_new(BufReader::new(file), None)? {
+                    feed.push(&c.field, Arc::clone(batch?.column(0)))?;
+                }
+                feed.finish(&c.field)?
+                    .close()?
+                    .append_to_row_group(&mut group)?;
             }
             group.close()?;
         }
@@ -209,7 +234,8 @@ mod tests {
     }
 
     fn in_batches(schema: &SchemaRef, batch: &RecordBatch, size: usize) -> Vec<u8> {
-        let mut w = OneGroupWriter::try_new(Arc::clone(schema), props()).unwrap();
+        let spill = tempfile::tempdir().unwrap();
+        let mut w = OneGroupWriter::try_new(Arc::clone(schema), props(), spill.path()).unwrap();
         let mut at = 0;
         while at < batch.num_rows() {
             let n = size.min(batch.num_rows() - at);

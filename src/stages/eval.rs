@@ -343,6 +343,9 @@ fn leaderboard_of(
 /// and the batch and its columns are a quarter of the memory.
 const BATCH_ROWS: usize = 2 * 1024;
 
+/// Rows of a batch turned into columns at a time.
+const WRITE_ROWS: usize = 512;
+
 /// What a rejected unit's navigation is sorted by: (floor plan, target,
 /// row), the order the units are scored in.
 type NavKey = (String, (i32, i32, i32), usize);
@@ -384,7 +387,11 @@ impl<'a> Batches<'a> {
     ) -> Result<Self, IoError> {
         let schema = schema::per_unit();
         let props = crate::io::parquet::properties_of(&schema);
-        let writer = OneGroupWriter::try_new(schema, props).map_err(parquet_err)?;
+        // The columns wait in unnamed files under OUT/.state (which the
+        // run's lock made).
+        let spill = cfg.out.join(crate::io::outdir::STATE_DIR);
+        std::fs::create_dir_all(&spill).map_err(|e| IoError::file(&spill, e))?;
+        let writer = OneGroupWriter::try_new(schema, props, &spill).map_err(parquet_err)?;
         Ok(Batches {
             cfg,
             cap,
@@ -482,9 +489,11 @@ impl<'a> Batches<'a> {
                 s => *self.skipped.entry(s.to_string()).or_default() += 1,
             }
         }
-        self.writer
-            .write(&per_unit_batch(&self.rows)?)
-            .map_err(parquet_err)?;
+        for rows in self.rows.chunks(WRITE_ROWS) {
+            self.writer
+                .write(&per_unit_batch(rows)?)
+                .map_err(parquet_err)?;
+        }
         self.done += self.rows.len();
         self.rows.clear();
         self.set_of_row.clear();
