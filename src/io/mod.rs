@@ -1,11 +1,13 @@
 //! Files at the edges: Parquet shards, the manifest, staged output folders.
 
+pub mod columnar;
 pub mod draw;
 pub mod manifest;
 pub mod one_group;
 pub mod outdir;
 pub mod parquet;
 pub mod shard;
+pub mod spill;
 
 use std::path::{Path, PathBuf};
 

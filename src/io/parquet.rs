@@ -15,6 +15,7 @@ use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
 use sha2::{Digest, Sha256};
 
+use super::columnar::{ColumnarWriter, RowGroupRule};
 use super::IoError;
 
 /// Key of the schema version in Arrow schema metadata and file metadata.
@@ -108,7 +109,37 @@ pub fn properties_of(schema: &SchemaRef) -> WriterProperties {
     writer_properties(&version)
 }
 
-type FileWriter = ArrowWriter<HashingWriter<BufWriter<File>>>;
+type Sink = HashingWriter<BufWriter<File>>;
+
+/// A shard's writer: an `ArrowWriter` whose row groups the shard closes,
+/// or a [`ColumnarWriter`] closing them by the same rule, one leaf column
+/// at a time.
+enum FileWriter {
+    Arrow(ArrowWriter<Sink>),
+    Columnar(ColumnarWriter<Sink>),
+}
+
+impl FileWriter {
+    fn write(&mut self, batch: &RecordBatch) -> parquet::errors::Result<()> {
+        match self {
+            FileWriter::Arrow(w) => {
+                w.write(batch)?;
+                if w.in_progress_rows() >= ROW_GROUP_ROWS || w.memory_size() >= ROW_GROUP_BYTES {
+                    w.flush()?;
+                }
+                Ok(())
+            }
+            FileWriter::Columnar(w) => w.write(batch),
+        }
+    }
+
+    fn into_inner(self) -> parquet::errors::Result<Sink> {
+        match self {
+            FileWriter::Arrow(w) => w.into_inner(),
+            FileWriter::Columnar(w) => w.into_inner(),
+        }
+    }
+}
 
 /// Writes one table as shards of at most `episodes_per_shard` episodes into
 /// a staging folder. A shard never holds two ALFRED splits (a new one starts
@@ -126,6 +157,7 @@ pub struct ShardedWriter {
     split: Option<String>,
     done: Vec<(PathBuf, u64, String)>,
     suffix: Option<String>,
+    leaf_by_leaf: bool,
 }
 
 impl ShardedWriter {
@@ -147,6 +179,7 @@ impl ShardedWriter {
             split: None,
             done: Vec::new(),
             suffix: None,
+            leaf_by_leaf: false,
         })
     }
 
@@ -158,14 +191,40 @@ impl ShardedWriter {
         self
     }
 
+    /// Encodes a row group one leaf column at a time ([`ColumnarWriter`]):
+    /// the same bytes, in memory that does not grow with the rows or the
+    /// row group. Each row group's leaves are encoded until the row group
+    /// is found to end: where it ends by the writer's memory (large rows,
+    /// as token lists), leaves are encoded again, so a table of such rows
+    /// is written faster without.
+    pub fn leaf_by_leaf(mut self) -> Self {
+        self.leaf_by_leaf = true;
+        self
+    }
+
     fn open(&mut self) -> Result<(), IoError> {
         let path = self.dir.join(format!("part-{:05}.tmp", self.done.len()));
         let file = File::create(&path).map_err(|e| IoError::file(&path, e))?;
-        let writer = ArrowWriter::try_new(
-            HashingWriter::new(BufWriter::new(file)),
-            Arc::clone(&self.schema),
-            Some(properties_of(&self.schema)),
-        )
+        let sink = HashingWriter::new(BufWriter::new(file));
+        let props = properties_of(&self.schema);
+        let writer = match self.leaf_by_leaf {
+            // One leaf column's writer alive at a time, the open row
+            // group's rows and pages in unnamed files beside the shard
+            // (same bytes).
+            true => ColumnarWriter::try_new(
+                sink,
+                Arc::clone(&self.schema),
+                props,
+                &self.dir,
+                RowGroupRule {
+                    rows: ROW_GROUP_ROWS,
+                    bytes: ROW_GROUP_BYTES,
+                },
+            )
+            .map(FileWriter::Columnar),
+            false => ArrowWriter::try_new(sink, Arc::clone(&self.schema), Some(props))
+                .map(FileWriter::Arrow),
+        }
         .map_err(|e| IoError::parquet(&path, e))?;
         self.current = Some((writer, path, 0));
         Ok(())
@@ -199,11 +258,6 @@ impl ShardedWriter {
         if batch.num_rows() > 0 {
             writer.write(batch).map_err(|e| IoError::parquet(path, e))?;
             *rows += batch.num_rows() as u64;
-            if writer.in_progress_rows() >= ROW_GROUP_ROWS
-                || writer.memory_size() >= ROW_GROUP_BYTES
-            {
-                writer.flush().map_err(|e| IoError::parquet(path, e))?;
-            }
         }
         self.episodes_in_shard += 1;
         if self.episodes_in_shard >= self.episodes_per_shard {

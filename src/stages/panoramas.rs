@@ -449,7 +449,8 @@ pub fn run(cfg: &PanoramasConfig, ctx: &StageCtx) -> Result<PanoramasSummary, St
         schema::panoramas(),
         cfg.episodes_per_shard,
     )?
-    .with_shard(ctx.shard.map(|s| s.suffix()));
+    .with_shard(ctx.shard.map(|s| s.suffix()))
+    .leaf_by_leaf();
     let plans = FloorPlans::new(&cfg.layouts, cfg.source.cap());
     let tools = Tools::of(cfg)?;
     // The MCAPs go to <staging>/frames/<split>/<trial>.mcap.
