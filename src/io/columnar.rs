@@ -469,6 +469,8 @@ mod tests {
             ColumnarWriter::try_new(Vec::new(), schema(), props(), dir.path(), rule).unwrap();
         for b in batches {
             w.write(b).unwrap();
+            // The spill files have no names: nothing to leave behind.
+            assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
         }
         w.into_inner().unwrap()
     }

@@ -18,20 +18,18 @@
 //! or nothing but nulls, in runs of the page's row limit, any other in runs
 //! of the write batch size. At most a run of rows is pending.
 
-use std::fs::File;
-use std::io::{BufReader, BufWriter, Seek, SeekFrom};
 use std::path::Path;
 use std::sync::Arc;
 
 use arrow::array::{make_array, Array, ArrayRef, MutableArrayData, RecordBatch};
-use arrow::datatypes::{FieldRef, Schema, SchemaRef};
-use arrow::ipc::reader::StreamReader;
-use arrow::ipc::writer::StreamWriter;
+use arrow::datatypes::SchemaRef;
 use parquet::arrow::arrow_writer::{compute_leaves, ArrowColumnWriter, ArrowRowGroupWriterFactory};
 use parquet::arrow::{add_encoded_arrow_schema_to_metadata, ArrowSchemaConverter};
 use parquet::errors::{ParquetError, Result};
 use parquet::file::properties::WriterProperties;
 use parquet::file::writer::SerializedFileWriter;
+
+use super::spill::LeafSpill;
 
 /// Rows waiting to be handed to a column writer in runs of `run` rows.
 struct Feed {
@@ -87,9 +85,7 @@ impl Feed {
 
 /// One column's rows so far, in an unnamed file, and how many were null.
 struct Spilled {
-    field: FieldRef,
-    schema: SchemaRef,
-    file: StreamWriter<BufWriter<File>>,
+    rows: LeafSpill,
     nulls: usize,
 }
 
@@ -103,10 +99,6 @@ pub struct OneGroupWriter {
     /// Runs of a mixed column and of a column of one kind, per column.
     runs: Vec<(usize, usize)>,
     rows: usize,
-}
-
-fn spill_error(dir: &Path, e: impl std::fmt::Display) -> ParquetError {
-    ParquetError::General(format!("spill file in {}: {e}", dir.display()))
 }
 
 impl OneGroupWriter {
@@ -136,20 +128,15 @@ impl OneGroupWriter {
             .collect();
         let file = SerializedFileWriter::new(Vec::new(), descr.root_schema_ptr(), Arc::new(props))?;
         let factory = ArrowRowGroupWriterFactory::try_new(&file, Arc::clone(&schema))?;
+        let dir: Arc<Path> = Arc::from(spill_dir);
         let columns = schema
             .fields()
             .iter()
-            .map(|field| {
-                let one = Arc::new(Schema::new(vec![Arc::clone(field)]));
-                let f = tempfile::tempfile_in(spill_dir).map_err(|e| spill_error(spill_dir, e))?;
-                Ok(Spilled {
-                    field: Arc::clone(field),
-                    file: StreamWriter::try_new(BufWriter::new(f), &one)?,
-                    schema: one,
-                    nulls: 0,
-                })
+            .map(|field| Spilled {
+                rows: LeafSpill::new(&dir, Arc::clone(field)),
+                nulls: 0,
             })
-            .collect::<Result<Vec<_>>>()?;
+            .collect();
         Ok(OneGroupWriter {
             file,
             factory,
@@ -170,8 +157,7 @@ impl OneGroupWriter {
         self.rows += batch.num_rows();
         for (c, a) in self.columns.iter_mut().zip(batch.columns()) {
             c.nulls += a.logical_null_count();
-            let one = RecordBatch::try_new(Arc::clone(&c.schema), vec![Arc::clone(a)])?;
-            c.file.write(&one)?;
+            c.rows.push(Arc::clone(a))?;
         }
         Ok(())
     }
@@ -188,24 +174,18 @@ impl OneGroupWriter {
                 // buffer) or nothing but nulls is of one kind; any other
                 // (a required one has no null buffer to be uniform in) is
                 // mixed.
-                let uniform = c.field.is_nullable() && (c.nulls == 0 || c.nulls == self.rows);
+                let field = c.rows.field();
+                let uniform = field.is_nullable() && (c.nulls == 0 || c.nulls == self.rows);
                 let mut feed = Feed {
                     writer,
                     run: if uniform { uniform_run } else { mixed_run },
                     pending: Vec::new(),
                     pending_rows: 0,
                 };
-                let mut file = c
-                    .file
-                    .into_inner()?
-                    .into_inner()
-                    .map_err(|e| ParquetError::General(format!("spill file: {}", e.error())))?;
-                file.seek(SeekFrom::Start(0))
-                    .map_err(|e| ParquetError::General(format!("spill file: {e}")))?;
-                for batch in StreamReader::try_new(BufReader::new(file), None)? {
-                    feed.push(&c.field, Arc::clone(batch?.column(0)))?;
+                for i in 0..c.rows.writes() {
+                    feed.push(field, c.rows.get(i)?)?;
                 }
-                feed.finish(&c.field)?
+                feed.finish(field)?
                     .close()?
                     .append_to_row_group(&mut group)?;
             }

@@ -60,6 +60,11 @@ impl LeafSpill {
         &self.schema.fields()[0]
     }
 
+    /// Writes stored.
+    pub fn writes(&self) -> usize {
+        self.writes.len()
+    }
+
     /// Bytes written so far.
     pub fn bytes(&self) -> u64 {
         self.end
