@@ -24,7 +24,7 @@ use parquet::errors::{ParquetError, Result};
 /// file: small chunks never open one.
 pub const KEEP_BYTES: usize = 64 << 10;
 
-pub(crate) fn spill_error(dir: &Path, e: impl std::fmt::Display) -> ParquetError {
+fn spill_error(dir: &Path, e: impl std::fmt::Display) -> ParquetError {
     ParquetError::General(format!("spill file in {}: {e}", dir.display()))
 }
 
@@ -65,9 +65,10 @@ impl LeafSpill {
         self.writes.len()
     }
 
-    /// Bytes written so far.
+    /// Bytes of the writes stored (those dropped no longer count, though
+    /// the file keeps them until it is emptied).
     pub fn bytes(&self) -> u64 {
-        self.end
+        self.writes.iter().map(|&(_, len)| len as u64).sum()
     }
 
     /// Stores the next write's array.
