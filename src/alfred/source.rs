@@ -131,11 +131,112 @@ pub fn present_splits(root: &Path) -> Result<Vec<String>, SourceError> {
     Ok(splits)
 }
 
-/// `path` at its own length: a joined path's buffer doubles as it grows,
-/// and the list holds one per episode.
-fn exact(mut path: PathBuf) -> PathBuf {
-    path.shrink_to_fit();
-    path
+/// The episode files of a tree, in path order, held compactly: a task
+/// folder's name once for all its trials and each trial folder's name
+/// once, where a path per episode took four times as much (1.8 MB for
+/// the whole release). [`EpisodeList::get`] makes an episode's
+/// [`EpisodeRef`] when it is read.
+#[derive(Debug, Clone, Default)]
+pub struct EpisodeList {
+    root: PathBuf,
+    /// Each split listed and the index of its first episode.
+    splits: Vec<(String, usize)>,
+    /// The folder names, as the file system spells them, one after another.
+    names: Vec<u8>,
+    /// Per episode, where its task folder's name (empty in the test
+    /// splits, whose trials lie directly under the split) and its trial
+    /// folder's name lie in `names`.
+    entries: Vec<Entry>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Entry {
+    task: (u32, u32),
+    trial: (u32, u32),
+}
+
+impl EpisodeList {
+    /// The number of episodes.
+    pub fn len(&self) -> usize {
+        self.entries.len()
+    }
+
+    /// Whether there is none.
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
+
+    /// The `i`-th episode (panics past the end).
+    pub fn get(&self, i: usize) -> EpisodeRef {
+        use std::os::unix::ffi::OsStrExt;
+        let e = self.entries[i];
+        let at = self.splits.partition_point(|(_, first)| *first <= i);
+        let split = &self.splits[at - 1].0;
+        let name =
+            |(a, b): (u32, u32)| std::ffi::OsStr::from_bytes(&self.names[a as usize..b as usize]);
+        let mut path = self.root.join(split);
+        if e.task.1 > e.task.0 {
+            path.push(name(e.task));
+        }
+        path.push(name(e.trial));
+        path.push("traj_data.json");
+        EpisodeRef {
+            split: split.clone(),
+            trial: name(e.trial).to_string_lossy().into_owned(),
+            path,
+        }
+    }
+
+    /// Every episode, in order.
+    pub fn iter(&self) -> impl ExactSizeIterator<Item = EpisodeRef> + '_ {
+        (0..self.len()).map(|i| self.get(i))
+    }
+
+    /// Adds a folder name; where it lies in `names`.
+    fn name(&mut self, dir: &Path) -> (u32, u32) {
+        use std::os::unix::ffi::OsStrExt;
+        let bytes = dir.file_name().map_or(&[][..], |n| n.as_bytes());
+        let start = self.names.len();
+        self.names.extend_from_slice(bytes);
+        let at = |n: usize| u32::try_from(n).expect("episode list under 4 GB of names");
+        (at(start), at(self.names.len()))
+    }
+}
+
+/// Episodes by index: an [`EpisodeList`], or a slice of [`EpisodeRef`]s
+/// (a subset a stage picked).
+pub trait EpisodeSet: Sync {
+    /// The number of episodes.
+    fn count(&self) -> usize;
+    /// The `i`-th episode.
+    fn episode(&self, i: usize) -> EpisodeRef;
+}
+
+impl EpisodeSet for EpisodeList {
+    fn count(&self) -> usize {
+        self.len()
+    }
+    fn episode(&self, i: usize) -> EpisodeRef {
+        self.get(i)
+    }
+}
+
+impl EpisodeSet for [EpisodeRef] {
+    fn count(&self) -> usize {
+        self.len()
+    }
+    fn episode(&self, i: usize) -> EpisodeRef {
+        self[i].clone()
+    }
+}
+
+impl EpisodeSet for Vec<EpisodeRef> {
+    fn count(&self) -> usize {
+        self.len()
+    }
+    fn episode(&self, i: usize) -> EpisodeRef {
+        self[i].clone()
+    }
 }
 
 /// Whether `path` names anything, a dangling symlink included.
@@ -148,10 +249,7 @@ fn exists_at_all(path: &Path) -> bool {
 /// `<split>/<trial>/traj_data.json` in the test splits. Every trial folder
 /// is listed, whatever its `traj_data.json` is (missing, a folder, a FIFO,
 /// a dangling symlink): reading it then rejects it as `unreadable`.
-pub fn list_episodes(
-    root: &Path,
-    splits: Option<&[String]>,
-) -> Result<Vec<EpisodeRef>, SourceError> {
+pub fn list_episodes(root: &Path, splits: Option<&[String]>) -> Result<EpisodeList, SourceError> {
     if splits.is_some_and(<[String]>::is_empty) {
         return Err(SourceError::NoSplitGiven);
     }
@@ -187,7 +285,10 @@ pub fn list_episodes(
     };
     wanted.sort();
     wanted.dedup();
-    let mut refs = Vec::new();
+    let mut list = EpisodeList {
+        root: root.to_path_buf(),
+        ..EpisodeList::default()
+    };
     for split in wanted {
         let split_dir = root.join(&split);
         let listing = |d: &Path| {
@@ -196,26 +297,28 @@ pub fn list_episodes(
                 source,
             })
         };
-        for (name, dir) in listing(&split_dir)? {
-            let direct = dir.join("traj_data.json");
-            if is_test_split(&split) || exists_at_all(&direct) {
-                refs.push(EpisodeRef {
-                    split: split.clone(),
-                    trial: name,
-                    path: exact(direct),
-                });
+        list.splits.push((split.clone(), list.entries.len()));
+        for (_, dir) in listing(&split_dir)? {
+            if is_test_split(&split) || exists_at_all(&dir.join("traj_data.json")) {
+                let trial = list.name(&dir);
+                let none = (trial.0, trial.0);
+                list.entries.push(Entry { task: none, trial });
                 continue;
             }
-            for (trial, tdir) in listing(&dir)? {
-                refs.push(EpisodeRef {
-                    split: split.clone(),
-                    trial,
-                    path: exact(tdir.join("traj_data.json")),
-                });
+            let trials = listing(&dir)?;
+            if trials.is_empty() {
+                continue;
+            }
+            let task = list.name(&dir);
+            for (_, tdir) in trials {
+                let trial = list.name(&tdir);
+                list.entries.push(Entry { task, trial });
             }
         }
     }
-    Ok(refs)
+    list.names.shrink_to_fit();
+    list.entries.shrink_to_fit();
+    Ok(list)
 }
 
 /// The default per-file cap in MB (the largest real episode is 0.86 MB).
@@ -356,6 +459,9 @@ fn read_capped(
         .saturating_add(1)
         .min(limit);
     if buf.len() < want.saturating_add(READ_ALIGN) {
+        // To the size asked (a resize alone would double the buffer: a
+        // thread's buffer is as large as the largest file it read).
+        buf.reserve_exact(want.saturating_add(READ_ALIGN) - buf.len());
         buf.resize(want.saturating_add(READ_ALIGN), 0);
     }
     let start = match buf.as_ptr().align_offset(READ_ALIGN) {
@@ -438,12 +544,31 @@ pub fn ordered_map_batched<T, R, F, S, E>(
     jobs: usize,
     per_job: usize,
     f: F,
-    mut sink: S,
+    sink: S,
 ) -> Result<(), E>
 where
     T: Sync,
     R: Send,
     F: Fn(&T) -> R + Sync + Send,
+    S: FnMut(R) -> Result<(), E>,
+    E: Send,
+{
+    ordered_map_indexed(items.len(), jobs, per_job, |i| f(&items[i]), sink)
+}
+
+/// [`ordered_map_batched`] over the indices `0..n`: `f` is given an index
+/// (a worker makes the item it stands for, so only the items in flight
+/// are held).
+pub fn ordered_map_indexed<R, F, S, E>(
+    n: usize,
+    jobs: usize,
+    per_job: usize,
+    f: F,
+    mut sink: S,
+) -> Result<(), E>
+where
+    R: Send,
+    F: Fn(usize) -> R + Sync + Send,
     S: FnMut(R) -> Result<(), E>,
     E: Send,
 {
@@ -483,7 +608,7 @@ where
                 let _guard = OnPanic(halt);
                 loop {
                     let i = next.fetch_add(1, Ordering::SeqCst);
-                    if i >= items.len() {
+                    if i >= n {
                         return;
                     }
                     if i >= sunk.load(Ordering::SeqCst) + window {
@@ -499,7 +624,7 @@ where
                     if stop.load(Ordering::SeqCst) {
                         return;
                     }
-                    if tx.send((i, f(&items[i]))).is_err() {
+                    if tx.send((i, f(i))).is_err() {
                         return;
                     }
                 }
@@ -537,14 +662,17 @@ where
 /// parallel, then `join` sees each result in input order on one thread (a
 /// merge join against a stream read in the same order: it may keep a
 /// cursor), then `then` finishes each item in parallel with its first
-/// result and what `join` gave it. The work goes in batches of
+/// result and what `join` gave it. The items are `item(0..n)`, made a
+/// batch at a time. The work goes in batches of
 /// `per_job * jobs` items on a pool of `jobs` threads, made by a producer
 /// thread; a finished batch is handed over only when `sink` is done with
 /// the one before (no batch waits in between), so what `join` hands out
 /// and what the workers return is two batches at most, not the input: a
 /// stage whose results are large takes a small batch.
-pub fn ordered_map_joined<T, A, B, R, F, G, H, S, E>(
-    items: &[T],
+#[allow(clippy::too_many_arguments)]
+pub fn ordered_map_joined<T, I, A, B, R, F, G, H, S, E>(
+    n: usize,
+    item: I,
     jobs: usize,
     per_job: usize,
     first: F,
@@ -553,13 +681,14 @@ pub fn ordered_map_joined<T, A, B, R, F, G, H, S, E>(
     mut sink: S,
 ) -> Result<(), E>
 where
-    T: Sync,
+    T: Send + Sync,
+    I: Fn(usize) -> T + Send,
     A: Send,
     B: Send,
     R: Send,
     F: Fn(&T) -> A + Sync + Send,
     G: FnMut(&A) -> B + Send,
-    H: Fn(&T, A, B) -> R + Sync + Send,
+    H: Fn(T, A, B) -> R + Sync + Send,
     S: FnMut(R) -> Result<(), E>,
     E: Send,
 {
@@ -574,10 +703,11 @@ where
     std::thread::scope(|scope| {
         let pool = &pool;
         scope.spawn(move || {
-            for chunk in items.chunks(size) {
+            for lo in (0..n).step_by(size) {
+                let chunk: Vec<T> = (lo..n.min(lo + size)).map(&item).collect();
                 let a: Vec<A> = pool.install(|| chunk.par_iter().map(&first).collect());
-                let joined: Vec<(&T, A, B)> = chunk
-                    .iter()
+                let joined: Vec<(T, A, B)> = chunk
+                    .into_iter()
                     .zip(a)
                     .map(|(t, a)| {
                         let b = join(&a);
@@ -739,6 +869,50 @@ mod tests {
     }
 
     #[test]
+    fn the_list_makes_each_episode_as_the_tree_names_it() {
+        use std::os::unix::ffi::OsStrExt;
+        let d = tempfile::tempdir().unwrap();
+        let root = d.path().join("data");
+        let odd = std::ffi::OsStr::from_bytes(b"trial_\xff");
+        let trials = [
+            root.join("train/task_b/trial_2"),
+            root.join("train/task_b/trial_1"),
+            root.join("train/task_a").join(odd),
+            root.join("tests_seen/trial_9"),
+            root.join("valid_seen/task_c/trial_3"),
+        ];
+        for t in &trials {
+            std::fs::create_dir_all(t).unwrap();
+        }
+        // A task folder with no trial, and a split with no episode.
+        std::fs::create_dir_all(root.join("train/task_empty")).unwrap();
+        std::fs::create_dir_all(root.join("valid_unseen")).unwrap();
+        let list = list_episodes(&root, None).unwrap();
+        let got: Vec<EpisodeRef> = list.iter().collect();
+        let want = |split: &str, t: &Path| EpisodeRef {
+            split: split.into(),
+            trial: t.file_name().unwrap().to_string_lossy().into_owned(),
+            path: t.join("traj_data.json"),
+        };
+        assert_eq!(
+            got,
+            vec![
+                want("tests_seen", &trials[3]),
+                want("train", &trials[2]),
+                want("train", &trials[1]),
+                want("train", &trials[0]),
+                want("valid_seen", &trials[4]),
+            ]
+        );
+        assert_eq!(got[1].trial, "trial_\u{fffd}");
+        assert_eq!(list.get(4), got[4]);
+        let some = list_episodes(&root, Some(&["valid_seen".into(), "train".into()])).unwrap();
+        assert_eq!(some.iter().collect::<Vec<_>>(), got[1..].to_vec());
+        assert_eq!(EpisodeSet::count(&some), 4);
+        assert_eq!(EpisodeSet::episode(&got[..], 2), got[2]);
+    }
+
+    #[test]
     fn ordered_map_joined_joins_in_order() {
         // The join keeps a running count (a cursor): it must see the first
         // half's results in input order, whatever the thread count.
@@ -747,7 +921,8 @@ mod tests {
             let mut seen = 0u32;
             let mut out = Vec::new();
             ordered_map_joined(
-                &items,
+                items.len(),
+                |i| items[i],
                 jobs,
                 per_job,
                 |x| x * 3,
@@ -757,7 +932,7 @@ mod tests {
                 },
                 |x, a, (b, n)| {
                     assert_eq!(a, b);
-                    (*x, a, n)
+                    (x, a, n)
                 },
                 |r| {
                     out.push(r);

@@ -5,12 +5,15 @@
 //! manifest entry from its serialised config. A stage is its per-episode
 //! worker and what it does with each result.
 
+use std::ops::Range;
 use std::path::Path;
 use std::time::Instant;
 
 use serde_json::{json, Value};
 
-use crate::alfred::source::{list_episodes, ordered_map_batched, ordered_map_joined, EpisodeRef};
+use crate::alfred::source::{
+    list_episodes, ordered_map_indexed, ordered_map_joined, EpisodeList, EpisodeRef, EpisodeSet,
+};
 use crate::alfred::task::TaskFilter;
 use crate::alfred::traj::{Parsed, Rejection};
 use crate::io::manifest;
@@ -171,23 +174,34 @@ impl<'a> Episodes<'a> {
 
     /// Lists every episode of the tree (a stage that names files from the
     /// whole list, so every shard names them alike, looks at it first).
-    pub fn list(&self) -> Result<Vec<EpisodeRef>, StageError> {
+    pub fn list(&self) -> Result<EpisodeList, StageError> {
         Ok(list_episodes(self.data, self.splits)?)
     }
 
     /// Maps `work` over this shard's episodes of `all` and hands each
     /// result to `sink` in path order, with the claim applied and the
-    /// rejection recorded in `report`; returns this shard's episodes.
-    pub fn drive<'e, W: Send>(
+    /// rejection recorded in `report`; returns the indices of this shard's
+    /// episodes in `all`.
+    pub fn drive<W: Send>(
         &self,
-        all: &'e [EpisodeRef],
+        all: &(impl EpisodeSet + ?Sized),
         ctx: &StageCtx,
         report: &mut RunReport,
         work: impl Fn(&EpisodeRef) -> Read<W> + Sync + Send,
         sink: impl FnMut(Claimed<'_, W>, &mut RunReport) -> Result<(), StageError>,
-    ) -> Result<&'e [EpisodeRef], StageError> {
-        self.drive_with(all, ctx, report, sink, |refs, each| {
-            ordered_map_batched(refs, ctx.jobs, self.batch_per_job, &work, each)
+    ) -> Result<Range<usize>, StageError> {
+        self.drive_with(all, ctx, report, sink, |range, each| {
+            ordered_map_indexed(
+                range.len(),
+                ctx.jobs,
+                self.batch_per_job,
+                |i| {
+                    let r = all.episode(range.start + i);
+                    let read = work(&r);
+                    (r, read)
+                },
+                each,
+            )
         })
     }
 
@@ -196,73 +210,86 @@ impl<'a> Episodes<'a> {
     /// path order (a merge join against another table written in path
     /// order, such as `--panoramas`).
     #[allow(clippy::too_many_arguments)]
-    pub fn drive_joined<'e, A: Send, B: Send, W: Send>(
+    pub fn drive_joined<A: Send, B: Send, W: Send>(
         &self,
-        all: &'e [EpisodeRef],
+        all: &(impl EpisodeSet + ?Sized),
         ctx: &StageCtx,
         report: &mut RunReport,
         first: impl Fn(&EpisodeRef) -> A + Sync + Send,
         join: impl FnMut(&A) -> B + Send,
         then: impl Fn(&EpisodeRef, A, B) -> Read<W> + Sync + Send,
         sink: impl FnMut(Claimed<'_, W>, &mut RunReport) -> Result<(), StageError>,
-    ) -> Result<&'e [EpisodeRef], StageError> {
-        self.drive_with(all, ctx, report, sink, |refs, each| {
-            ordered_map_joined(refs, ctx.jobs, self.batch_per_job, first, join, then, each)
+    ) -> Result<Range<usize>, StageError> {
+        self.drive_with(all, ctx, report, sink, |range, each| {
+            ordered_map_joined(
+                range.len(),
+                |i| all.episode(range.start + i),
+                ctx.jobs,
+                self.batch_per_job,
+                first,
+                join,
+                |r, a, b| {
+                    let read = then(&r, a, b);
+                    (r, read)
+                },
+                each,
+            )
         })
     }
 
-    /// This shard's episodes through `map` (which hands each worker
-    /// result to `each`, in path order), with the claim, the record and
-    /// the progress bar around `sink`.
-    fn drive_with<'e, W>(
+    /// This shard's episodes through `map` (which hands each episode and
+    /// its worker result to `each`, in path order), with the claim, the
+    /// record and the progress bar around `sink`.
+    fn drive_with<W>(
         &self,
-        all: &'e [EpisodeRef],
+        all: &(impl EpisodeSet + ?Sized),
         ctx: &StageCtx,
         report: &mut RunReport,
         mut sink: impl FnMut(Claimed<'_, W>, &mut RunReport) -> Result<(), StageError>,
         map: impl FnOnce(
-            &[EpisodeRef],
-            &mut dyn FnMut(Read<W>) -> Result<(), StageError>,
+            Range<usize>,
+            &mut dyn FnMut((EpisodeRef, Read<W>)) -> Result<(), StageError>,
         ) -> Result<(), StageError>,
-    ) -> Result<&'e [EpisodeRef], StageError> {
+    ) -> Result<Range<usize>, StageError> {
         let keep = self.keep;
         let (range, mut first_claim) =
             shard::select(all, ctx.shard, ctx.jobs, self.cap, &move |p| keep.keeps(p));
-        let refs = &all[range];
-        let pb = crate::pipeline::progress::bar(refs.len() as u64, self.name, ctx.progress);
-        let mut index = 0usize;
-        map(refs, &mut |read| -> Result<(), StageError> {
-            let episode = &refs[index];
-            index += 1;
-            report.read += 1;
-            pb.inc(1);
-            let duplicate = read
-                .task_id
-                .as_deref()
-                .and_then(|id| first_claim.claim(id).err());
-            let (rejection, work) = match duplicate {
-                Some(e) => (Some(e), None),
-                None => (read.rejection, Some(read.work)),
-            };
-            if let Some(e) = &rejection {
-                report.record(&episode.path, e, |line| {
-                    if self.print {
-                        pb.suspend(|| eprintln!("{line}"))
-                    }
-                });
-            }
-            sink(
-                Claimed {
-                    episode,
-                    task_id: read.task_id,
-                    rejection,
-                    work,
-                },
-                report,
-            )
-        })?;
+        let pb = crate::pipeline::progress::bar(range.len() as u64, self.name, ctx.progress);
+        let mut index = range.start;
+        map(
+            range.clone(),
+            &mut |(episode, read)| -> Result<(), StageError> {
+                report.read += 1;
+                pb.inc(1);
+                let duplicate = read
+                    .task_id
+                    .as_deref()
+                    .and_then(|id| first_claim.claim(all, index, id).err());
+                index += 1;
+                let (rejection, work) = match duplicate {
+                    Some(e) => (Some(e), None),
+                    None => (read.rejection, Some(read.work)),
+                };
+                if let Some(e) = &rejection {
+                    report.record(&episode.path, e, |line| {
+                        if self.print {
+                            pb.suspend(|| eprintln!("{line}"))
+                        }
+                    });
+                }
+                sink(
+                    Claimed {
+                        episode: &episode,
+                        task_id: read.task_id,
+                        rejection,
+                        work,
+                    },
+                    report,
+                )
+            },
+        )?;
         pb.finish_and_clear();
-        Ok(refs)
+        Ok(range)
     }
 }
 

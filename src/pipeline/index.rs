@@ -9,7 +9,7 @@ use std::collections::{HashMap, HashSet, VecDeque};
 use std::path::Path;
 use std::sync::Arc;
 
-use crate::alfred::source::{list_episodes, ordered_map, read_episode, EpisodeRef};
+use crate::alfred::source::{list_episodes, ordered_map_indexed, read_episode, EpisodeRef};
 use crate::alfred::traj::{Episode, Parsed};
 use crate::pipeline::StageError;
 use crate::replay::replay;
@@ -102,10 +102,11 @@ pub fn index_episodes(
     let mut episodes = HashMap::new();
     let mut expert_cells: HashMap<String, HashSet<(i32, i32)>> = HashMap::new();
     let mut at = 0usize;
-    ordered_map(
-        &refs,
+    ordered_map_indexed(
+        refs.len(),
         jobs,
-        |r| match read_episode(r, cap) {
+        64,
+        |i| match read_episode(&refs.get(i), cap) {
             Ok(Parsed::Episode(ep)) => {
                 let (poses, last) = replay(&ep);
                 let cells: HashSet<(i32, i32)> =
@@ -116,12 +117,12 @@ pub fn index_episodes(
         },
         |item| -> Result<(), StageError> {
             pb.inc(1);
-            let r = &refs[at];
+            let r = refs.get(at);
             at += 1;
             if let Some((task_id, floor_plan, cells)) = item {
                 expert_cells.entry(floor_plan).or_default().extend(cells);
                 let n = episodes.len();
-                episodes.entry(task_id).or_insert_with(|| (n, r.clone()));
+                episodes.entry(task_id).or_insert_with(|| (n, r));
             }
             Ok(())
         },

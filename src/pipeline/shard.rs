@@ -8,7 +8,9 @@
 
 use std::collections::HashSet;
 
-use crate::alfred::source::{ordered_map, read_episode, EpisodeRef};
+#[cfg(test)]
+use crate::alfred::source::EpisodeRef;
+use crate::alfred::source::{ordered_map_indexed, read_episode, EpisodeSet};
 use crate::alfred::traj::{Parsed, Reason, Rejection};
 
 pub use crate::io::shard::Shard;
@@ -27,23 +29,101 @@ pub fn stage_dir(stage: &str, shard: Option<Shard>) -> String {
 /// episode claims its task_id when its file is valid (whatever happens to it
 /// afterwards: filtered, no plan, bad layout); a later valid episode with the
 /// same task_id is `duplicate_task_id`.
-#[derive(Debug, Default)]
+///
+/// ALFRED names each trial folder after its task_id, so a claim costs a bit
+/// of the episode list, not the id: an episode whose task_id is its folder's
+/// name, a name no other folder of the list has, sets its bit. Every other
+/// claim (an id that is not the folder's name, or a name two folders share)
+/// keeps its id, and looks for an earlier folder of that name whose bit is
+/// set (by the folder names' hashes, sorted). Memory holds 12 bytes and a
+/// bit an episode, where a set of the ids held about 100, and the ids of
+/// the odd ones.
+#[derive(Debug)]
 pub struct FirstWins {
-    seen: HashSet<String>,
+    /// Per episode of the list: it claimed its own folder's name.
+    own: Vec<u64>,
+    /// The hash of each episode's folder name and its index, sorted.
+    names: Vec<(u64, u32)>,
+    /// Folder names more than one episode of the list has.
+    shared: HashSet<String>,
+    /// The ids claimed otherwise.
+    other: HashSet<String>,
 }
 
 impl FirstWins {
-    /// Claims `task_id`; the rejection when an earlier episode holds it.
-    pub fn claim(&mut self, task_id: &str) -> Result<(), Rejection> {
-        if self.seen.insert(task_id.to_string()) {
-            Ok(())
-        } else {
-            Err(Rejection {
-                reason: Reason::DuplicateTaskId,
-                detail: format!("task_id {task_id} was already read from an earlier episode"),
-            })
+    /// The rule over the episodes of `all`, none claimed yet.
+    pub fn new(all: &(impl EpisodeSet + ?Sized)) -> Self {
+        // A hash two names have is compared by name.
+        let mut names: Vec<(u64, u32)> = (0..all.count())
+            .map(|i| (name_hash(&all.episode(i).trial), index(i)))
+            .collect();
+        names.sort_unstable();
+        let mut shared = HashSet::new();
+        for run in names.chunk_by(|a, b| a.0 == b.0).filter(|r| r.len() > 1) {
+            let mut names: Vec<String> = run
+                .iter()
+                .map(|&(_, i)| all.episode(i as usize).trial)
+                .collect();
+            names.sort_unstable();
+            for pair in names.windows(2).filter(|w| w[0] == w[1]) {
+                shared.insert(pair[0].clone());
+            }
+        }
+        FirstWins {
+            own: vec![0; all.count().div_ceil(64)],
+            names,
+            shared,
+            other: HashSet::new(),
         }
     }
+
+    /// Episode `i` of `all` claims `task_id`; the rejection when an earlier
+    /// episode holds it. Episodes claim in path order.
+    pub fn claim(
+        &mut self,
+        all: &(impl EpisodeSet + ?Sized),
+        i: usize,
+        task_id: &str,
+    ) -> Result<(), Rejection> {
+        let duplicate = || Rejection {
+            reason: Reason::DuplicateTaskId,
+            detail: format!("task_id {task_id} was already read from an earlier episode"),
+        };
+        if self.other.contains(task_id) {
+            return Err(duplicate());
+        }
+        let own = all.episode(i).trial == task_id && !self.shared.contains(task_id);
+        if own {
+            self.own[i / 64] |= 1 << (i % 64);
+            return Ok(());
+        }
+        // An earlier episode of a folder named `task_id` that claimed it
+        // (only one folder has that name, or it would be shared).
+        let h = name_hash(task_id);
+        let from = self.names.partition_point(|&(x, _)| x < h);
+        let claimed = self.names[from..]
+            .iter()
+            .take_while(|&&(x, _)| x == h)
+            .map(|&(_, j)| j as usize)
+            .filter(|&j| j < i && self.own[j / 64] >> (j % 64) & 1 == 1)
+            .any(|j| all.episode(j).trial == task_id);
+        if claimed {
+            return Err(duplicate());
+        }
+        self.other.insert(task_id.to_string());
+        Ok(())
+    }
+}
+
+/// The hash of a folder name (any fixed hash: equal names, equal hashes).
+fn name_hash(name: &str) -> u64 {
+    use std::hash::{BuildHasher, BuildHasherDefault, DefaultHasher};
+    BuildHasherDefault::<DefaultHasher>::default().hash_one(name)
+}
+
+/// An episode's index as the rule stores it.
+fn index(i: usize) -> u32 {
+    u32::try_from(i).expect("fewer than 4 billion episodes")
 }
 
 /// The episodes a (possibly sharded) stage processes, and the task_ids the
@@ -53,21 +133,22 @@ impl FirstWins {
 /// duplicate whose first copy lies in an earlier shard is rejected exactly as
 /// in an unsharded run.
 pub fn select(
-    all: &[EpisodeRef],
+    all: &(impl EpisodeSet + ?Sized),
     shard: Option<Shard>,
     jobs: usize,
     cap: u64,
     keeps: &(dyn Fn(&Parsed) -> bool + Sync),
 ) -> (std::ops::Range<usize>, FirstWins) {
     let Some(shard) = shard else {
-        return (0..all.len(), FirstWins::default());
+        return (0..all.count(), FirstWins::new(all));
     };
-    let mut info: Vec<Option<(String, bool)>> = Vec::with_capacity(all.len());
-    let _ = ordered_map(
-        all,
+    let mut info: Vec<Option<(String, bool)>> = Vec::with_capacity(all.count());
+    let _ = ordered_map_indexed(
+        all.count(),
         jobs,
-        |r| {
-            read_episode(r, cap)
+        64,
+        |i| {
+            read_episode(&all.episode(i), cap)
                 .ok()
                 .map(|p| (p.task_id().to_string(), keeps(&p)))
         },
@@ -82,10 +163,12 @@ pub fn select(
         .filter(|(_, x)| matches!(x, Some((_, true))))
         .map(|(i, _)| i)
         .collect();
-    let range = shard.range(&kept, all.len());
-    let mut first = FirstWins::default();
-    for (id, _) in info[..range.start].iter().flatten() {
-        let _ = first.claim(id);
+    let range = shard.range(&kept, all.count());
+    let mut first = FirstWins::new(all);
+    for (j, x) in info[..range.start].iter().enumerate() {
+        if let Some((id, _)) = x {
+            let _ = first.claim(all, j, id);
+        }
     }
     (range, first)
 }
@@ -150,10 +233,30 @@ mod tests {
 
     #[test]
     fn first_task_id_wins() {
-        let mut f = FirstWins::default();
-        assert!(f.claim("a").is_ok());
-        assert!(f.claim("b").is_ok());
-        let e = f.claim("a").unwrap_err();
-        assert_eq!(e.reason, Reason::DuplicateTaskId);
+        let episode = |trial: &str| EpisodeRef {
+            split: "train".into(),
+            trial: trial.into(),
+            path: format!("train/t/{trial}/traj_data.json").into(),
+        };
+        // Folders a, b, c, d, b (a name two folders share), e, f.
+        let all: Vec<EpisodeRef> = ["a", "b", "c", "d", "b", "e", "f"].map(episode).to_vec();
+        let mut f = FirstWins::new(&all);
+        let mut claim = |i: usize, id: &str| f.claim(&all, i, id).map_err(|e| e.reason);
+        assert_eq!(claim(0, "a"), Ok(()));
+        // Folder b claims its name, shared with the folder at 4.
+        assert_eq!(claim(1, "b"), Ok(()));
+        // Folder c claims a's id, which a holds as its own.
+        assert_eq!(claim(2, "a"), Err(Reason::DuplicateTaskId));
+        // Folder d claims e's id before e does: e is then the duplicate.
+        assert_eq!(claim(3, "e"), Ok(()));
+        assert_eq!(claim(4, "b"), Err(Reason::DuplicateTaskId));
+        assert_eq!(claim(5, "e"), Err(Reason::DuplicateTaskId));
+        assert_eq!(claim(6, "f"), Ok(()));
+        // Every id the rule holds, as a set of strings would.
+        let mut set = HashSet::new();
+        let mut f = FirstWins::new(&all);
+        for (i, id) in ["x", "b", "x", "c", "b", "a", "a"].iter().enumerate() {
+            assert_eq!(f.claim(&all, i, id).is_ok(), set.insert(*id), "{i} {id}");
+        }
     }
 }

@@ -208,7 +208,7 @@ fn fit_all(
         Keep::WithPlan,
         crate::alfred::source::cap_bytes(cfg.max_file_mb),
     );
-    let refs = fit_on.list()?;
+    let refs: Vec<EpisodeRef> = fit_on.list()?.iter().collect();
     let mut report = RunReport::default();
     let mut samples: BTreeMap<String, ClassSamples> = BTreeMap::new();
     let per_episode = over_episodes(&fit_on, &refs, ctx, &mut report, |ep| {
@@ -410,7 +410,7 @@ fn fit_all(
         Keep::WithPlan,
         crate::alfred::source::cap_bytes(cfg.max_file_mb),
     );
-    let held_refs = held_out.list()?;
+    let held_refs: Vec<EpisodeRef> = held_out.list()?.iter().collect();
     let mut held_report = RunReport::default();
     let judge_held = |atlas: Option<&Atlas>, report: &mut RunReport| {
         judge(

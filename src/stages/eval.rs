@@ -892,7 +892,10 @@ mod tests {
         // last `cut` actions, and each episode teacher forced.
         for (name, cut) in [("expert", 0), ("t3", 3)] {
             let mut text = String::new();
-            for r in crate::alfred::source::list_episodes(&data, None).unwrap() {
+            for r in crate::alfred::source::list_episodes(&data, None)
+                .unwrap()
+                .iter()
+            {
                 let Ok(crate::alfred::traj::Parsed::Episode(ep)) =
                     crate::alfred::source::read_episode(&r, 1 << 26)
                 else {

@@ -14,7 +14,7 @@ use arrow::array::{
 use arrow::buffer::OffsetBuffer;
 use serde_json::json;
 
-use crate::alfred::source::EpisodeRef;
+use crate::alfred::source::{EpisodeList, EpisodeRef};
 use crate::alfred::traj::Episode;
 use crate::detect::{Detection, Detector, DetectorKind};
 use crate::geometry::{view_camera, VIEWS};
@@ -271,7 +271,7 @@ const MAX_STEM: usize = 160;
 /// them, the hex from the episode's path under the data root. Made from the
 /// whole list, so every shard names every episode alike. A trial name
 /// longer than `MAX_STEM` bytes is cut there and always gets the hex.
-pub fn frames_names(all: &[EpisodeRef]) -> HashMap<&std::path::Path, String> {
+pub fn frames_names(all: &EpisodeList) -> HashMap<std::path::PathBuf, String> {
     let base = |r: &EpisodeRef| {
         (
             crate::io::sanitize_file_name(&r.split),
@@ -279,13 +279,13 @@ pub fn frames_names(all: &[EpisodeRef]) -> HashMap<&std::path::Path, String> {
         )
     };
     let mut count: HashMap<(String, String), usize> = HashMap::new();
-    for r in all {
-        let (split, trial) = base(r);
+    for r in all.iter() {
+        let (split, trial) = base(&r);
         *count.entry((split, trial.to_lowercase())).or_default() += 1;
     }
     all.iter()
         .map(|r| {
-            let (split, trial) = base(r);
+            let (split, trial) = base(&r);
             let long = trial.len() > MAX_STEM;
             let name = if long || count[&(split.clone(), trial.to_lowercase())] > 1 {
                 let task = r
@@ -307,7 +307,7 @@ pub fn frames_names(all: &[EpisodeRef]) -> HashMap<&std::path::Path, String> {
             } else {
                 format!("frames/{split}/{trial}.mcap")
             };
-            (r.path.as_path(), name)
+            (r.path, name)
         })
         .collect()
 }
@@ -489,9 +489,8 @@ pub fn run(cfg: &PanoramasConfig, ctx: &StageCtx) -> Result<PanoramasSummary, St
             // This shard's episodes' MCAPs are replaced (removed when the
             // episode is now rejected); the other shards' stay.
             let mine: HashSet<String> = mine
-                .iter()
-                .filter_map(|r| name_of(r).get("frames/".len()..))
-                .map(str::to_string)
+                .map(|i| all.get(i))
+                .filter_map(|r| name_of(&r).get("frames/".len()..).map(str::to_string))
                 .collect();
             staging.commit_merge(tables, &|table, f| {
                 if table == "frames" {

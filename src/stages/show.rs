@@ -114,7 +114,7 @@ fn find(cfg: &ShowConfig) -> Result<Episode, ShowError> {
     let by_name = refs.iter().filter(|r| r.trial == cfg.task_id);
     for r in by_name.chain(refs.iter().filter(|r| r.trial != cfg.task_id)) {
         if let Ok(Parsed::Episode(ep)) =
-            read_episode_full(r, crate::alfred::source::cap_bytes(cfg.max_file_mb))
+            read_episode_full(&r, crate::alfred::source::cap_bytes(cfg.max_file_mb))
         {
             if ep.task_id == cfg.task_id {
                 return Ok(*ep);

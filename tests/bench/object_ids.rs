@@ -10,7 +10,7 @@ fn main() {
         .expect("usage: object_ids DATA_ROOT");
     let refs = alfred_prep::alfred::source::list_episodes(root.as_ref(), None).expect("list");
     let (mut checked, mut missed) = (0, 0);
-    for r in &refs {
+    for r in refs.iter() {
         let v: serde_json::Value =
             serde_json::from_slice(&std::fs::read(&r.path).expect("read")).expect("json");
         let Some(low) = v["plan"]["low_actions"].as_array() else {
