@@ -133,9 +133,9 @@ pub fn present_splits(root: &Path) -> Result<Vec<String>, SourceError> {
 
 /// The episode files of a tree, in path order, held compactly: a task
 /// folder's name once for all its trials and each trial folder's name
-/// once, where a path per episode took four times as much (1.8 MB for
-/// the whole release). [`EpisodeList::get`] makes an episode's
-/// [`EpisodeRef`] when it is read.
+/// once: 0.5 MB for the whole release (7,726 episodes), where a path and
+/// two names per episode took 1.8 MB. [`EpisodeList::get`] makes an
+/// episode's [`EpisodeRef`] when it is read.
 #[derive(Debug, Clone, Default)]
 pub struct EpisodeList {
     root: PathBuf,

@@ -36,7 +36,7 @@ pub fn stage_dir(stage: &str, shard: Option<Shard>) -> String {
 /// claim (an id that is not the folder's name, or a name two folders share)
 /// keeps its id, and looks for an earlier folder of that name whose bit is
 /// set (by the folder names' hashes, sorted). Memory holds 12 bytes and a
-/// bit an episode, where a set of the ids held about 100, and the ids of
+/// bit an episode (a set of the ids held about 50 bytes), and the ids of
 /// the odd ones.
 #[derive(Debug)]
 pub struct FirstWins {
