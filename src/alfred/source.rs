@@ -434,6 +434,14 @@ pub fn with_file_bytes<R>(
     })
 }
 
+/// Frees this thread's read buffer (see [`with_file_bytes`]), for a worker
+/// that spends far longer on an episode than reading it: a renderer's
+/// buffer, as large as the largest file its thread has read, would
+/// otherwise be held through every episode's views.
+pub fn release_read_buffer() {
+    READ_BUF.with(|cell| *cell.borrow_mut() = Vec::new());
+}
+
 /// Where in the read buffer a file's bytes start: the kernel copies a file
 /// into memory that is not 32-byte aligned at about a third of its speed
 /// (measured on the whole json_2.1.0 from the page cache: 0.65 s of system

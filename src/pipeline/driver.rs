@@ -311,7 +311,11 @@ pub fn with_scene<W>(
     ) -> W,
 ) -> Read<W> {
     use crate::alfred::traj::{Reason, Rejection};
-    let ep = match crate::alfred::source::read_episode_full(r, source.cap()) {
+    let read = crate::alfred::source::read_episode_full(r, source.cap());
+    // The views take a hundred times as long as the read: the file's
+    // buffer is not kept for the next one.
+    crate::alfred::source::release_read_buffer();
+    let ep = match read {
         Err(e) => return Read::invalid(e, empty()),
         Ok(Parsed::NoPlan { task_id, .. }) => {
             return Read::rejected(task_id, Rejection::expected(Reason::NoPlan), empty())

@@ -2,7 +2,8 @@
 //! run context), the one episode driver every episode stage runs on
 //! ([`driver`]), pipeline files ([`plan`]) and their runs ([`runner`]:
 //! records, skipping, merging), fingerprints, the one-writer lock, shard
-//! ranges, run reports and progress bars. It never names a stage: the
+//! ranges, run reports, progress bars and malloc's mmap threshold
+//! ([`memory`]). It never names a stage: the
 //! binary hands it the registry (`plan::Commands`).
 
 pub mod driver;
@@ -10,6 +11,7 @@ pub mod error;
 pub mod fingerprint;
 pub mod index;
 pub mod lock;
+pub mod memory;
 pub mod plan;
 pub mod progress;
 pub mod report;

@@ -21,6 +21,7 @@ use crate::geometry::{view_camera, VIEWS};
 use crate::io::parquet::{OutputFile, ShardedWriter};
 use crate::io::{outdir::Staging, IoError};
 use crate::pipeline::driver::{manifest_entry, publish, with_scene, Read, Source};
+use crate::pipeline::memory::{self, Threshold};
 use crate::pipeline::report::RunReport;
 use crate::pipeline::shard;
 use crate::pipeline::stage::{by_name, Outcome, StageConfig, StageCtx};
@@ -139,6 +140,8 @@ impl StageConfig for PanoramasConfig {
         output != "frames" || self.frames_mcap
     }
     fn run(&self, ctx: &StageCtx) -> anyhow::Result<Outcome> {
+        // Set before the workers start, back when they are done.
+        let _threshold = Threshold::lowered(memory::RENDER);
         let s = run(self, ctx)?;
         Ok(Outcome {
             entry: s.entry.clone(),
