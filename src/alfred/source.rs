@@ -1,6 +1,7 @@
 //! The episode source: walks a json_2.1.0 tree in a deterministic order
 //! (split, then path) and reads episodes in parallel, in order.
 
+use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 
 use super::traj::{self, Parsed, Reason, Rejection};
@@ -210,6 +211,9 @@ pub trait EpisodeSet: Sync {
     fn count(&self) -> usize;
     /// The `i`-th episode.
     fn episode(&self, i: usize) -> EpisodeRef;
+    /// The `i`-th episode's trial folder name (lossy UTF-8), without
+    /// making its path.
+    fn trial(&self, i: usize) -> Cow<'_, str>;
 }
 
 impl EpisodeSet for EpisodeList {
@@ -218,6 +222,10 @@ impl EpisodeSet for EpisodeList {
     }
     fn episode(&self, i: usize) -> EpisodeRef {
         self.get(i)
+    }
+    fn trial(&self, i: usize) -> Cow<'_, str> {
+        let (a, b) = self.entries[i].trial;
+        String::from_utf8_lossy(&self.names[a as usize..b as usize])
     }
 }
 
@@ -228,14 +236,20 @@ impl EpisodeSet for [EpisodeRef] {
     fn episode(&self, i: usize) -> EpisodeRef {
         self[i].clone()
     }
+    fn trial(&self, i: usize) -> Cow<'_, str> {
+        Cow::Borrowed(&self[i].trial)
+    }
 }
 
 impl EpisodeSet for Vec<EpisodeRef> {
     fn count(&self) -> usize {
-        self.len()
+        self.as_slice().count()
     }
     fn episode(&self, i: usize) -> EpisodeRef {
-        self[i].clone()
+        self.as_slice().episode(i)
+    }
+    fn trial(&self, i: usize) -> Cow<'_, str> {
+        self.as_slice().trial(i)
     }
 }
 
@@ -918,6 +932,10 @@ mod tests {
         assert_eq!(some.iter().collect::<Vec<_>>(), got[1..].to_vec());
         assert_eq!(EpisodeSet::count(&some), 4);
         assert_eq!(EpisodeSet::episode(&got[..], 2), got[2]);
+        for (i, r) in got.iter().enumerate() {
+            assert_eq!(list.trial(i), r.trial);
+            assert_eq!(EpisodeSet::trial(&got, i), r.trial);
+        }
     }
 
     #[test]

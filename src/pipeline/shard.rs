@@ -92,7 +92,7 @@ impl FirstWins {
         if self.other.contains(task_id) {
             return Err(duplicate());
         }
-        let own = all.episode(i).trial == task_id && !self.shared.contains(task_id);
+        let own = all.trial(i) == task_id && !self.shared.contains(task_id);
         if own {
             self.own[i / 64] |= 1 << (i % 64);
             return Ok(());
@@ -106,7 +106,7 @@ impl FirstWins {
             .take_while(|&&(x, _)| x == h)
             .map(|&(_, j)| j as usize)
             .filter(|&j| j < i && self.own[j / 64] >> (j % 64) & 1 == 1)
-            .any(|j| all.episode(j).trial == task_id);
+            .any(|j| all.trial(j) == task_id);
         if claimed {
             return Err(duplicate());
         }
