@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use arrow::array::{
     ArrayRef, Float32Array, Int16Array, Int32Array, Int8Array, ListArray, RecordBatch, StringArray,
-    StructArray,
+    StringBuilder, StructArray,
 };
 use arrow::buffer::OffsetBuffer;
 use serde_json::json;
@@ -150,7 +150,7 @@ impl StageConfig for PanoramasConfig {
     }
 }
 
-/// One view's row.
+/// One view's row, for [`views_batch`].
 pub struct ViewRow {
     /// Step index.
     pub t: i32,
@@ -164,6 +164,89 @@ pub struct ViewRow {
     pub detections: Vec<Detection>,
 }
 
+/// An episode's `panoramas` rows, a view at a time: each view's
+/// detections go into the columns as it is rendered and are let go, so a
+/// long episode holds a few flat buffers, not a `String` per object id and
+/// class of every detection until its last view.
+#[derive(Default)]
+pub struct ViewsBuilder {
+    t: Vec<i32>,
+    view: Vec<i8>,
+    view_rotation: Vec<i32>,
+    horizon: Vec<i32>,
+    /// Detections of each view.
+    counts: Vec<usize>,
+    object_id: StringBuilder,
+    class: StringBuilder,
+    x1: Vec<i16>,
+    y1: Vec<i16>,
+    x2: Vec<i16>,
+    y2: Vec<i16>,
+    pixels: Vec<i32>,
+    score: Vec<f32>,
+}
+
+impl ViewsBuilder {
+    /// Appends one view's row.
+    pub fn push(&mut self, t: i32, view: i8, view_rotation: i32, horizon: i32, dets: &[Detection]) {
+        self.t.push(t);
+        self.view.push(view);
+        self.view_rotation.push(view_rotation);
+        self.horizon.push(horizon);
+        self.counts.push(dets.len());
+        for d in dets {
+            self.object_id.append_value(&d.object_id);
+            self.class.append_value(&d.class);
+            self.x1.push(d.x1);
+            self.y1.push(d.y1);
+            self.x2.push(d.x2);
+            self.y2.push(d.y2);
+            self.pixels.push(d.pixels);
+            self.score.push(d.score);
+        }
+    }
+
+    /// Rows so far.
+    pub fn len(&self) -> usize {
+        self.t.len()
+    }
+
+    /// Whether no row was pushed.
+    pub fn is_empty(&self) -> bool {
+        self.t.is_empty()
+    }
+
+    /// The rows as a `panoramas` batch of episode `task_id` of `split`.
+    pub fn finish(mut self, split: &str, task_id: &str) -> Result<RecordBatch, IoError> {
+        let children: Vec<ArrayRef> = vec![
+            Arc::new(self.object_id.finish()),
+            Arc::new(self.class.finish()),
+            Arc::new(Int16Array::from(self.x1)),
+            Arc::new(Int16Array::from(self.y1)),
+            Arc::new(Int16Array::from(self.x2)),
+            Arc::new(Int16Array::from(self.y2)),
+            Arc::new(Int32Array::from(self.pixels)),
+            Arc::new(Float32Array::from(self.score)),
+        ];
+        let structs = StructArray::new(schema::detection_fields(), children, None);
+        let offsets = OffsetBuffer::from_lengths(self.counts);
+        let list = ListArray::new(schema::detection_item(), offsets, Arc::new(structs), None);
+        let n = self.t.len();
+        let cols: Vec<ArrayRef> = vec![
+            Arc::new(StringArray::from_iter_values(std::iter::repeat_n(split, n))),
+            Arc::new(StringArray::from_iter_values(std::iter::repeat_n(
+                task_id, n,
+            ))),
+            Arc::new(Int32Array::from(self.t)),
+            Arc::new(Int8Array::from(self.view)),
+            Arc::new(Int32Array::from(self.view_rotation)),
+            Arc::new(Int32Array::from(self.horizon)),
+            Arc::new(list),
+        ];
+        schema::batch("panoramas", schema::panoramas(), cols)
+    }
+}
+
 /// The panorama rows of one episode; with `mcap`, also writes its frames.
 pub fn episode_views(
     ep: &Episode,
@@ -171,11 +254,11 @@ pub fn episode_views(
     tools: &Tools,
     initial: crate::scene::Scene,
     mut mcap: Option<&mut crate::export::mcap::EpisodeMcap>,
-) -> Result<Vec<ViewRow>, IoError> {
+) -> Result<ViewsBuilder, IoError> {
     let (poses, last) = replay(ep);
     let goals = crate::replay::goal_poses(ep, &poses, last);
     let rgb = mcap.is_some();
-    let mut rows = Vec::new();
+    let mut rows = ViewsBuilder::default();
     let mut frame = crate::render::Frame::empty(rgb);
     // The scene follows the expert: it changes only at interaction steps.
     let mut walk = EpisodeScene::new(ep, initial, &poses, &tools.sizes);
@@ -190,17 +273,17 @@ pub fn episode_views(
             let cam = view_camera(pose, ep.init_y, view);
             tools.renderer.render_into(scene, &cam, rgb, &mut frame);
             let detections = tools.detector.detect(scene, &frame);
+            rows.push(
+                t as i32,
+                view as i8,
+                (pose.rotation + 45 * view as i32) % 360,
+                pose.horizon,
+                &detections,
+            );
             if let (true, Some(buf)) = (rgb, &frame.rgb) {
                 let img = image::RgbImage::from_raw(300, 300, buf.clone()).expect("300 x 300 RGB");
-                views.push((crate::io::draw::png_bytes(&img), detections.clone()));
+                views.push((crate::io::draw::png_bytes(&img), detections));
             }
-            rows.push(ViewRow {
-                t: t as i32,
-                view: view as i8,
-                view_rotation: (pose.rotation + 45 * view as i32) % 360,
-                horizon: pose.horizon,
-                detections,
-            });
         }
         if let Some(m) = mcap.as_deref_mut() {
             let goal = nav.then(|| {
@@ -222,40 +305,11 @@ pub fn episode_views(
 
 /// The rows as a `panoramas` batch.
 pub fn views_batch(split: &str, task_id: &str, rows: &[ViewRow]) -> Result<RecordBatch, IoError> {
-    let dets: Vec<&Detection> = rows.iter().flat_map(|r| &r.detections).collect();
-    let fields = schema::detection_fields();
-    let children: Vec<ArrayRef> = vec![
-        Arc::new(StringArray::from_iter_values(
-            dets.iter().map(|d| d.object_id.as_str()),
-        )),
-        Arc::new(StringArray::from_iter_values(
-            dets.iter().map(|d| d.class.as_str()),
-        )),
-        Arc::new(Int16Array::from_iter_values(dets.iter().map(|d| d.x1))),
-        Arc::new(Int16Array::from_iter_values(dets.iter().map(|d| d.y1))),
-        Arc::new(Int16Array::from_iter_values(dets.iter().map(|d| d.x2))),
-        Arc::new(Int16Array::from_iter_values(dets.iter().map(|d| d.y2))),
-        Arc::new(Int32Array::from_iter_values(dets.iter().map(|d| d.pixels))),
-        Arc::new(Float32Array::from_iter_values(dets.iter().map(|d| d.score))),
-    ];
-    let structs = StructArray::new(fields, children, None);
-    let offsets = OffsetBuffer::from_lengths(rows.iter().map(|r| r.detections.len()));
-    let list = ListArray::new(schema::detection_item(), offsets, Arc::new(structs), None);
-    let n = rows.len();
-    let cols: Vec<ArrayRef> = vec![
-        Arc::new(StringArray::from_iter_values(std::iter::repeat_n(split, n))),
-        Arc::new(StringArray::from_iter_values(std::iter::repeat_n(
-            task_id, n,
-        ))),
-        Arc::new(Int32Array::from_iter_values(rows.iter().map(|r| r.t))),
-        Arc::new(Int8Array::from_iter_values(rows.iter().map(|r| r.view))),
-        Arc::new(Int32Array::from_iter_values(
-            rows.iter().map(|r| r.view_rotation),
-        )),
-        Arc::new(Int32Array::from_iter_values(rows.iter().map(|r| r.horizon))),
-        Arc::new(list),
-    ];
-    schema::batch("panoramas", schema::panoramas(), cols)
+    let mut b = ViewsBuilder::default();
+    for r in rows {
+        b.push(r.t, r.view, r.view_rotation, r.horizon, &r.detections);
+    }
+    b.finish(split, task_id)
 }
 
 /// A rendered episode: its rows, views, and the MCAP written (path
@@ -374,6 +428,7 @@ fn render_episode(
         None => None,
     };
     let rows = episode_views(ep, cfg, tools, scene, mcap.as_mut())?;
+    let n = rows.len();
     let mut frames = None;
     if let (Some(m), Some(root)) = (mcap, staging_root) {
         m.finish()?;
@@ -381,15 +436,11 @@ fn render_episode(
         let bytes = std::fs::read(&path).map_err(|e| IoError::file(&path, e))?;
         frames = Some(OutputFile {
             path: rel.to_string(),
-            rows: rows.len() as u64,
+            rows: n as u64,
             sha256: crate::io::parquet::sha256_hex(&bytes),
         });
     }
-    Ok(Some((
-        views_batch(&r.split, &ep.task_id, &rows)?,
-        rows.len(),
-        frames,
-    )))
+    Ok(Some((rows.finish(&r.split, &ep.task_id)?, n, frames)))
 }
 
 /// What the stage did.
@@ -519,4 +570,98 @@ pub fn run(cfg: &PanoramasConfig, ctx: &StageCtx) -> Result<PanoramasSummary, St
         seconds,
         entry,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use arrow::array::{Array, AsArray};
+
+    fn det(id: &str, class: &str, k: i16) -> Detection {
+        Detection {
+            object_id: id.into(),
+            class: class.into(),
+            x1: k,
+            y1: k + 1,
+            x2: k + 2,
+            y2: k + 3,
+            pixels: 10 * k as i32,
+            score: 0.5,
+        }
+    }
+
+    #[test]
+    fn views_go_into_the_columns_a_view_at_a_time() {
+        let mut b = ViewsBuilder::default();
+        assert!(b.is_empty());
+        b.push(
+            0,
+            0,
+            90,
+            30,
+            &[det("Mug|1", "Mug", 1), det("Apple|2", "Apple", 2)],
+        );
+        b.push(0, 1, 135, 30, &[]);
+        b.push(3, 7, 45, -30, &[det("Mug|1", "Mug", 5)]);
+        assert_eq!(b.len(), 3);
+        let batch = b.finish("valid_seen", "trial_x").unwrap();
+        assert_eq!(batch.schema(), schema::panoramas());
+        assert_eq!(batch.num_rows(), 3);
+        for c in batch.columns() {
+            assert_eq!(c.null_count(), 0);
+            assert!(
+                c.nulls().is_none(),
+                "no validity buffer, as from_iter_values makes"
+            );
+        }
+        let task = batch.column(1).as_string::<i32>();
+        assert!(task.iter().all(|t| t == Some("trial_x")));
+        let t = batch
+            .column(2)
+            .as_primitive::<arrow::datatypes::Int32Type>();
+        assert_eq!(t.values().to_vec(), vec![0, 0, 3]);
+        let rot = batch
+            .column(4)
+            .as_primitive::<arrow::datatypes::Int32Type>();
+        assert_eq!(rot.values().to_vec(), vec![90, 135, 45]);
+        let list = batch.column(6).as_list::<i32>();
+        assert_eq!(list.value_offsets(), &[0, 2, 2, 3]);
+        let dets = list.values().as_struct();
+        assert!(dets.nulls().is_none());
+        let ids = dets.column(0).as_string::<i32>();
+        assert_eq!(
+            ids.iter().collect::<Vec<_>>(),
+            vec![Some("Mug|1"), Some("Apple|2"), Some("Mug|1")]
+        );
+        assert!(ids.nulls().is_none());
+        let x2 = dets.column(4).as_primitive::<arrow::datatypes::Int16Type>();
+        assert_eq!(x2.values().to_vec(), vec![3, 4, 7]);
+        let pixels = dets.column(6).as_primitive::<arrow::datatypes::Int32Type>();
+        assert_eq!(pixels.values().to_vec(), vec![10, 20, 50]);
+        // The same rows through `views_batch`.
+        let rows = vec![
+            ViewRow {
+                t: 0,
+                view: 0,
+                view_rotation: 90,
+                horizon: 30,
+                detections: vec![det("Mug|1", "Mug", 1), det("Apple|2", "Apple", 2)],
+            },
+            ViewRow {
+                t: 0,
+                view: 1,
+                view_rotation: 135,
+                horizon: 30,
+                detections: vec![],
+            },
+            ViewRow {
+                t: 3,
+                view: 7,
+                view_rotation: 45,
+                horizon: -30,
+                detections: vec![det("Mug|1", "Mug", 5)],
+            },
+        ];
+        assert_eq!(views_batch("valid_seen", "trial_x", &rows).unwrap(), batch);
+    }
 }
