@@ -29,9 +29,8 @@ pub const RUN: usize = 2 << 20;
 /// Parquet leaf's page buffers and an episode's file, a few hundred
 /// kilobytes to a few megabytes, are given back when freed rather than left
 /// in the heap at the size of the largest episode's. Measured over the 300
-/// train episodes with the most tokens against the valid splits, peaks of
-/// 26.4 to 26.6 against 25.1 to 25.8 MB (27.7 to 27.8 against 25.3 to 25.4
-/// at 2 MiB), at the same speed.
+/// train episodes with the most tokens, peaks of 22.6 to 23.7 MB against
+/// 23.6 to 23.9 MB at 2 MiB, at the same speed.
 pub const RENDER: usize = 256 << 10;
 
 /// What this process set, 0 before the first [`set`] or when the
