@@ -173,8 +173,7 @@ impl EpisodeList {
         let e = self.entries[i];
         let at = self.splits.partition_point(|(_, first)| *first <= i);
         let split = &self.splits[at - 1].0;
-        let name =
-            |(a, b): (u32, u32)| std::ffi::OsStr::from_bytes(&self.names[a as usize..b as usize]);
+        let name = |range| std::ffi::OsStr::from_bytes(self.name_bytes(range));
         let mut path = self.root.join(split);
         if e.task.1 > e.task.0 {
             path.push(name(e.task));
@@ -183,9 +182,14 @@ impl EpisodeList {
         path.push("traj_data.json");
         EpisodeRef {
             split: split.clone(),
-            trial: name(e.trial).to_string_lossy().into_owned(),
+            trial: EpisodeSet::trial(self, i).into_owned(),
             path,
         }
+    }
+
+    /// A folder name's bytes, by where it lies in `names`.
+    fn name_bytes(&self, (a, b): (u32, u32)) -> &[u8] {
+        &self.names[a as usize..b as usize]
     }
 
     /// Every episode, in order.
@@ -224,8 +228,7 @@ impl EpisodeSet for EpisodeList {
         self.get(i)
     }
     fn trial(&self, i: usize) -> Cow<'_, str> {
-        let (a, b) = self.entries[i].trial;
-        String::from_utf8_lossy(&self.names[a as usize..b as usize])
+        String::from_utf8_lossy(self.name_bytes(self.entries[i].trial))
     }
 }
 
